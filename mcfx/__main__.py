@@ -1,0 +1,3 @@
+from mcfx.cli import main
+
+main()

@@ -1,0 +1,57 @@
+"""The `mcfx` command. Thin: each command lives in its own module and calls the library.
+
+Commands are imported only when run, so `mcfx --version` and `mcfx --help` answer instantly.
+To add a command, add one line to COMMANDS: name -> "module:function".
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+import click
+
+from mcfx import __version__
+
+COMMANDS: dict[str, tuple[str, str]] = {
+    # name: (module:function, one-line help shown by `mcfx --help`)
+}
+
+
+class LazyGroup(click.Group):
+    def list_commands(self, ctx):
+        return sorted(COMMANDS)
+
+    def get_command(self, ctx, name):
+        if name not in COMMANDS:
+            return None
+        module_name, func_name = COMMANDS[name][0].split(":")
+        return getattr(importlib.import_module(module_name), func_name)
+
+    def format_commands(self, ctx, formatter):
+        rows = [(name, COMMANDS[name][1]) for name in self.list_commands(ctx)]
+        if rows:
+            with formatter.section("Commands"):
+                formatter.write_dl(rows)
+
+    def invoke(self, ctx):
+        from mcfx.errors import McfxError
+
+        try:
+            return super().invoke(ctx)
+        except McfxError as err:
+            click.echo(err.one_line(), err=True)
+            ctx.exit(err.exit_code)
+        except KeyboardInterrupt:
+            click.echo("interrupted: finished stages are kept; run the same command again to resume", err=True)
+            ctx.exit(130)
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="mcfx")
+def main():
+    """Depth for hand-held video with moving people, and effects built on it."""
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,95 @@
+"""Camera conventions and small geometric functions, stated once for all of mcfx.
+
+Convention: OpenCV pinhole camera, x right, y down, z forward. A camera is an intrinsic matrix K (3x3)
+and a world-to-camera rigid transform (4x4): ``X_cam = world_to_cam @ X_world``. Pixel centres sit at
+integer coordinates: pixel (u, v) = column u, row v. Depth means camera-space z.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Camera:
+    """One frame's camera. K: (3, 3) float64; world_to_cam: (4, 4) float64."""
+
+    K: np.ndarray
+    world_to_cam: np.ndarray
+
+    @property
+    def cam_to_world(self) -> np.ndarray:
+        return invert_rigid(self.world_to_cam)
+
+    @property
+    def center(self) -> np.ndarray:
+        """Camera centre in world coordinates, (3,)."""
+        R, t = self.world_to_cam[:3, :3], self.world_to_cam[:3, 3]
+        return -R.T @ t
+
+
+def invert_rigid(T: np.ndarray) -> np.ndarray:
+    """Inverse of a (4, 4) rigid transform without a general matrix inverse."""
+    R, t = T[:3, :3], T[:3, 3]
+    out = np.eye(4)
+    out[:3, :3] = R.T
+    out[:3, 3] = -R.T @ t
+    return out
+
+
+def relative_pose(ref: Camera, src: Camera) -> np.ndarray:
+    """(4, 4) transform taking reference-camera coordinates to source-camera coordinates."""
+    return src.world_to_cam @ invert_rigid(ref.world_to_cam)
+
+
+def pixel_grid(height: int, width: int) -> np.ndarray:
+    """(H, W, 2) float64 pixel coordinates (u, v) of every pixel centre."""
+    v, u = np.mgrid[0:height, 0:width].astype(np.float64)
+    return np.stack([u, v], axis=-1)
+
+
+def backproject(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Camera-space points (H, W, 3) from a z-depth map (H, W)."""
+    h, w = depth.shape
+    uv = pixel_grid(h, w)
+    x = (uv[..., 0] - K[0, 2]) / K[0, 0]
+    y = (uv[..., 1] - K[1, 2]) / K[1, 1]
+    return np.stack([x * depth, y * depth, depth], axis=-1)
+
+
+def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply a (4, 4) transform to points (..., 3)."""
+    return points @ T[:3, :3].T + T[:3, 3]
+
+
+def project(points_cam: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Project camera-space points (..., 3) to pixels (..., 2); also returns their z (...)."""
+    z = points_cam[..., 2]
+    safe_z = np.where(np.abs(z) > 1e-12, z, 1e-12)
+    u = K[0, 0] * points_cam[..., 0] / safe_z + K[0, 2]
+    v = K[1, 1] * points_cam[..., 1] / safe_z + K[1, 2]
+    return np.stack([u, v], axis=-1), z
+
+
+def skew(t: np.ndarray) -> np.ndarray:
+    """(3, 3) cross-product matrix [t]_x."""
+    return np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+
+
+def fundamental_matrix(ref: Camera, src: Camera) -> np.ndarray:
+    """F with x_src^T F x_ref = 0 for corresponding homogeneous pixels."""
+    T = relative_pose(ref, src)
+    E = skew(T[:3, 3]) @ T[:3, :3]
+    return np.linalg.inv(src.K).T @ E @ np.linalg.inv(ref.K)
+
+
+def scale_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
+    """K for an image resized by (sx, sy), keeping pixel centres at integer coordinates."""
+    out = K.astype(np.float64).copy()
+    out[0, 0] *= sx
+    out[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
+    out[1, 1] *= sy
+    out[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
+    return out

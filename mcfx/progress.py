@@ -1,0 +1,74 @@
+"""One progress reporter for every stage: stage name, frame i/N, rate and ETA on stderr.
+
+Library code receives a `Progress` and calls `progress.stage(name, total)`; the CLI decides whether it
+prints (``--quiet`` / ``--json`` silence it). Nothing here is global.
+"""
+
+from __future__ import annotations
+
+import sys
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Iterator
+
+from tqdm import tqdm
+
+
+@dataclass
+class StageTicker:
+    """Counts work items of one stage; `advance()` once per item."""
+
+    name: str
+    total: int
+    _bar: tqdm | None = None
+    done: int = 0
+
+    def advance(self, n: int = 1) -> None:
+        self.done += n
+        if self._bar is not None:
+            self._bar.update(n)
+
+    def note(self, text: str) -> None:
+        """A short status shown beside the bar (e.g. the current attempt of a solve)."""
+        if self._bar is not None:
+            self._bar.set_postfix_str(text, refresh=True)
+
+
+@dataclass
+class Progress:
+    """Reports stage progress on stderr unless quiet; also remembers each stage's wall time."""
+
+    quiet: bool = False
+    stream: object = field(default=None)
+    timings: dict[str, float] = field(default_factory=dict)
+
+    @contextmanager
+    def stage(self, name: str, total: int) -> Iterator[StageTicker]:
+        import time
+
+        bar = None
+        if not self.quiet:
+            bar = tqdm(
+                total=total,
+                desc=name,
+                unit="frame",
+                file=self.stream or sys.stderr,
+                dynamic_ncols=True,
+                leave=True,
+                bar_format="{desc}: {n_fmt}/{total_fmt} {bar} {rate_fmt} ETA {remaining}{postfix}",
+            )
+        ticker = StageTicker(name, total, bar)
+        start = time.perf_counter()
+        try:
+            yield ticker
+        finally:
+            self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - start
+            if bar is not None:
+                bar.close()
+
+    def message(self, text: str) -> None:
+        """A one-line status message (stage skipped from cache, verdicts)."""
+        if not self.quiet:
+            print(text, file=self.stream or sys.stderr, flush=True)
+
+
