@@ -1,0 +1,343 @@
+"""The clip's workspace folder: manifest, a stage cache keyed by parameters, atomic writes and a lock.
+
+Layout (the public contract that stages, effects, scripts and tests read)::
+
+    <clip>.mcfx/
+      manifest.json        source, fps, frame count, sizes, mcfx version, stages with parameters
+      frames.npy           decoded frames at working resolution (N, H, W, 3) uint8 (internal cache)
+      cameras.json         per-frame K and world_to_cam at working resolution (+ sparse.npz)
+      pairs.json           [{"ref", "src", "baseline", "overlap"}, ...]
+      parallax/%05d.npz    depth (0 = invalid), confidence, epipolar_confidence, sources
+      people/%05d.png      uint8 mask, 255 = person; people/keypoints.json
+      depth/%05d.npy       float32 z-depth in scene units, every pixel > 0
+
+A stage is recomputed when its parameters or any stage it depends on changed, or with `force`;
+per-frame stages resume by skipping frames whose file already exists.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import io
+import json
+import os
+import shutil
+import tempfile
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator
+
+import cv2
+import numpy as np
+
+from mcfx import __version__
+from mcfx.errors import McfxError, WorkspaceBusyError
+from mcfx.geometry import Camera
+
+MANIFEST = "manifest.json"
+
+
+# ---------------------------------------------------------------- atomic writes
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write `data` to `path` so readers see the old file or the whole new one, never a partial file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_json(path: str | os.PathLike, obj: Any) -> None:
+    atomic_write_bytes(path, (json.dumps(obj, indent=1, default=_json_default) + "\n").encode())
+
+
+def atomic_save_npy(path: str | os.PathLike, array: np.ndarray) -> None:
+    buf = io.BytesIO()
+    np.save(buf, array, allow_pickle=False)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def atomic_save_npz(path: str | os.PathLike, **arrays: np.ndarray) -> None:
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def atomic_write_image(path: str | os.PathLike, image: np.ndarray) -> None:
+    """PNG (8 or 16 bit, grey or RGB) or JPEG, chosen by suffix; RGB input."""
+    path = Path(path)
+    if image.ndim == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+    ok, buf = cv2.imencode(path.suffix, image)
+    if not ok:
+        raise RuntimeError(f"could not encode {path}")
+    atomic_write_bytes(path, buf.tobytes())
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (np.floating,)):
+        return float(obj)
+    if isinstance(obj, (np.bool_,)):
+        return bool(obj)
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj)}")
+
+
+def params_key(params: dict, upstream: list[str]) -> str:
+    blob = json.dumps({"params": params, "upstream": upstream}, sort_keys=True, default=_json_default)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+# ---------------------------------------------------------------- workspace
+
+def default_workspace_path(clip: Path) -> Path:
+    """`<clip stem>.mcfx/` beside the clip; in the current folder when the clip's folder is read-only."""
+    clip = Path(clip).resolve()
+    beside = clip.parent / f"{clip.stem if clip.is_file() else clip.name}.mcfx"
+    if os.access(clip.parent, os.W_OK):
+        return beside
+    return Path.cwd() / beside.name
+
+
+@dataclass
+class Stage:
+    """One stage's cache record. Use through `Workspace.stage(...)`."""
+
+    workspace: "Workspace"
+    name: str
+    params: dict
+    depends_on: list[str]
+    outputs: list[str]
+    key: str = ""
+    done: bool = False
+
+    def begin(self, force: bool = False) -> None:
+        """Start (or resume) the stage: clears its outputs when parameters/upstream changed or `force`."""
+        record = self.workspace.manifest["stages"].get(self.name)
+        stale = record is None or record.get("key") != self.key or force
+        if stale:
+            for rel in self.outputs:
+                target = self.workspace.path / rel
+                if target.is_dir():
+                    shutil.rmtree(target)
+                elif target.exists():
+                    target.unlink()
+        self.workspace.manifest["stages"][self.name] = {
+            "key": self.key, "params": self.params, "depends_on": self.depends_on, "complete": False,
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
+            **({} if stale or record is None else {"resumed": True}),
+        }
+        self.workspace.save_manifest()
+        self.done = False
+
+    def finish(self, summary: dict | None = None) -> None:
+        record = self.workspace.manifest["stages"][self.name]
+        record["complete"] = True
+        record["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S")
+        if summary:
+            record["summary"] = summary
+        self.workspace.save_manifest()
+        self.done = True
+
+    @property
+    def summary(self) -> dict:
+        return self.workspace.manifest["stages"].get(self.name, {}).get("summary", {})
+
+
+@dataclass
+class Workspace:
+    """A clip's workspace folder. Create with `Workspace.open(clip)`."""
+
+    path: Path
+    manifest: dict = field(default_factory=dict)
+    _lock_file: Any = None
+
+    # --- creation
+
+    @classmethod
+    def open(cls, clip: str | os.PathLike, out: str | os.PathLike | None = None, fps: float | None = None,
+             long_side: int = 512, max_frames: int | None = None) -> "Workspace":
+        """Open (or create) the workspace of `clip` at `out` (default `<clip stem>.mcfx/` beside it)."""
+        from mcfx.video import probe, working_size
+
+        clip = Path(clip)
+        info = probe(clip, fps=fps)
+        path = Path(out) if out is not None else default_workspace_path(clip)
+        n_frames = info.n_frames if max_frames is None else min(info.n_frames, max_frames)
+        if n_frames < 2:
+            raise McfxError(f"{clip} has only {n_frames} frame; depth needs a moving camera over several frames",
+                            "pass a longer clip")
+        w, h = working_size(info.width, info.height, long_side)
+        source = {
+            "path": str(clip.resolve()), "fps": info.fps, "n_frames": n_frames, "size": [info.width, info.height],
+            "rotation": info.rotation, "has_audio": info.has_audio, "is_image_folder": info.is_image_folder,
+            "bytes": _source_bytes(clip),
+        }
+        ws = cls(path)
+        if (path / MANIFEST).exists():
+            ws.manifest = json.loads((path / MANIFEST).read_text())
+            old = ws.manifest.get("source", {})
+            if old.get("path") != source["path"] or old.get("bytes") != source["bytes"]:
+                raise McfxError(f"workspace {path} belongs to another clip ({old.get('path')})",
+                                "choose another folder with -o")
+            if ws.manifest.get("working_size") != [w, h] or old.get("n_frames") != n_frames:
+                ws.manifest["stages"] = {}  # a different working resolution invalidates everything
+        elif path.exists() and any(path.iterdir()):
+            raise McfxError(f"{path} exists and is not an mcfx workspace", "choose another folder with -o")
+        path.mkdir(parents=True, exist_ok=True)
+        ws.manifest.update({
+            "mcfx_version": __version__, "source": source, "fps": info.fps, "n_frames": n_frames,
+            "source_size": [info.width, info.height], "working_size": [w, h],
+        })
+        ws.manifest.setdefault("stages", {})
+        ws.save_manifest()
+        return ws
+
+    @classmethod
+    def existing(cls, path: str | os.PathLike) -> "Workspace":
+        """Open a workspace folder that already exists (for effects given a workspace instead of a clip)."""
+        path = Path(path)
+        if not (path / MANIFEST).exists():
+            raise McfxError(f"{path} is not an mcfx workspace (no manifest.json)", "run `mcfx depth CLIP` first")
+        return cls(path, json.loads((path / MANIFEST).read_text()))
+
+    def save_manifest(self) -> None:
+        atomic_write_json(self.path / MANIFEST, self.manifest)
+
+    # --- locking
+
+    @contextmanager
+    def lock(self) -> Iterator[None]:
+        """Exclusive writer lock; a second process gets WorkspaceBusyError at once."""
+        f = open(self.path / ".lock", "a+")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.close()
+            raise WorkspaceBusyError(f"workspace {self.path} is in use by another mcfx process",
+                                     "wait for it to finish or use another -o folder") from None
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+            f.close()
+
+    # --- stage cache
+
+    def stage(self, name: str, params: dict, depends_on: tuple[str, ...] | list[str] = (),
+              outputs: tuple[str, ...] | list[str] = ()) -> Stage:
+        """The cache record of stage `name`; `.done` tells whether its finished result can be reused."""
+        upstream = [self.manifest["stages"].get(dep, {}).get("key", "missing") for dep in depends_on]
+        key = params_key(params, upstream)
+        record = self.manifest["stages"].get(name, {})
+        done = bool(record.get("complete")) and record.get("key") == key and all(
+            self.manifest["stages"].get(dep, {}).get("complete") for dep in depends_on)
+        return Stage(self, name, params, list(depends_on), list(outputs), key, done)
+
+    # --- basic facts
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.manifest["n_frames"])
+
+    @property
+    def fps(self) -> float:
+        return float(self.manifest["fps"])
+
+    @property
+    def working_size(self) -> tuple[int, int]:
+        w, h = self.manifest["working_size"]
+        return int(w), int(h)
+
+    @property
+    def source_size(self) -> tuple[int, int]:
+        w, h = self.manifest["source_size"]
+        return int(w), int(h)
+
+    @property
+    def source_path(self) -> Path:
+        return Path(self.manifest["source"]["path"])
+
+    # --- readers of the public layout
+
+    def frames(self) -> np.ndarray:
+        """Working-resolution frames (N, H, W, 3) uint8, decoded once and cached in frames.npy."""
+        cache = self.path / "frames.npy"
+        stage = self.stage("decode", {"working_size": list(self.working_size), "n_frames": self.n_frames})
+        if stage.done and cache.exists():
+            return np.load(cache, mmap_mode="r")
+        from mcfx.video import read_frames
+
+        frames = np.stack(list(read_frames(self.source_path, self.working_size, stop=self.n_frames)))
+        stage.begin()
+        atomic_save_npy(cache, frames)
+        stage.finish({"frames": len(frames)})
+        return frames
+
+    def source_frames(self, start: int = 0, stop: int | None = None) -> Iterator[np.ndarray]:
+        """Frames at the source resolution, streamed (effects render at this size)."""
+        from mcfx.video import read_frames
+
+        stop = self.n_frames if stop is None else min(stop, self.n_frames)
+        return read_frames(self.source_path, None, start, stop)
+
+    def load_camera_json(self) -> dict:
+        path = self.path / "cameras.json"
+        if not path.exists():
+            raise McfxError(f"{self.path} has no cameras.json", "run `mcfx cameras CLIP` or `mcfx depth CLIP` first")
+        return json.loads(path.read_text())
+
+    def load_cameras(self) -> list[Camera]:
+        """Per-frame cameras at working resolution (unregistered frames keep an interpolated pose)."""
+        data = self.load_camera_json()
+        return [Camera(np.asarray(f["K"], float), np.asarray(f["world_to_cam"], float)) for f in data["frames"]]
+
+    def load_pairs(self) -> list[dict]:
+        return json.loads((self.path / "pairs.json").read_text())
+
+    def depth_path(self, index: int) -> Path:
+        return self.path / "depth" / f"{index:05d}.npy"
+
+    def load_depth(self, index: int) -> np.ndarray:
+        path = self.depth_path(index)
+        if not path.exists():
+            raise McfxError(f"{self.path} has no depth for frame {index}", "run `mcfx depth CLIP` first")
+        return np.load(path, allow_pickle=False)
+
+    def people_path(self, index: int) -> Path:
+        return self.path / "people" / f"{index:05d}.png"
+
+    def load_people_mask(self, index: int) -> np.ndarray:
+        """(H, W) bool person mask; all False when the people stage found nobody or has not run."""
+        path = self.people_path(index)
+        if not path.exists():
+            w, h = self.working_size
+            return np.zeros((h, w), bool)
+        return cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) > 127
+
+    def parallax_path(self, index: int) -> Path:
+        return self.path / "parallax" / f"{index:05d}.npz"
+
+    def load_parallax(self, index: int) -> dict[str, np.ndarray]:
+        with np.load(self.parallax_path(index), allow_pickle=False) as data:
+            return {k: data[k] for k in data.files}
+
+
+def _source_bytes(clip: Path) -> int:
+    if clip.is_dir():
+        return sum(p.stat().st_size for p in clip.iterdir() if p.is_file())
+    return clip.stat().st_size
