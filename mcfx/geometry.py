@@ -93,3 +93,58 @@ def scale_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
     out[1, 1] *= sy
     out[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
     return out
+
+
+def epipolar_residual(F: np.ndarray, uv_ref: np.ndarray, uv_src: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distance of source pixels to the epipolar lines of their reference pixels, and the nearest line point.
+
+    F: (3, 3) with x_src^T F x_ref = 0 (see `fundamental_matrix`); uv_ref, uv_src: (..., 2) pixels.
+    Returns (distance (...), foot (..., 2)), foot = uv_src moved perpendicularly onto its epipolar line.
+    Where the line is undefined (F = 0, e.g. no baseline) the distance is 0 and foot = uv_src.
+    """
+    line = uv_ref[..., 0, None] * F[:, 0] + uv_ref[..., 1, None] * F[:, 1] + F[:, 2]
+    norm = np.hypot(line[..., 0], line[..., 1])
+    ok = norm > 1e-12 * max(1.0, float(np.abs(F).max()))
+    safe = np.where(ok, norm, 1.0)
+    signed = np.where(ok, (line[..., 0] * uv_src[..., 0] + line[..., 1] * uv_src[..., 1] + line[..., 2]) / safe, 0.0)
+    foot = uv_src - (signed / safe)[..., None] * line[..., :2]
+    return np.abs(signed), foot
+
+
+def triangulate_ref_depth(
+    K_ref: np.ndarray, K_src: np.ndarray, ref_to_src: np.ndarray, uv_ref: np.ndarray, uv_src: np.ndarray
+) -> np.ndarray:
+    """Depth (z in the reference camera) of the point seen at uv_ref (ref) and uv_src (src), (..., 2) each.
+
+    ref_to_src: (4, 4) from `relative_pose`. The reference pixel is taken as exact (flow is defined on its
+    grid): the source pixel is first moved onto its epipolar line, and the depth is the one whose
+    projection lands there, i.e. the minimiser of the source reprojection error (same depth as the
+    plane-plus-parallax form). Returns (...) float64; NaN where undefined (parallel rays, no baseline),
+    and negative values for points behind a camera.
+    """
+    R, t = ref_to_src[:3, :3], ref_to_src[:3, 3]
+    F = np.linalg.inv(K_src).T @ skew(t) @ R @ np.linalg.inv(K_ref)
+    _, foot = epipolar_residual(F, uv_ref, uv_src)
+    ones = np.ones(uv_ref.shape[:-1] + (1,))
+    rays = np.concatenate([uv_ref, ones], axis=-1) @ np.linalg.inv(K_ref).T  # z-component 1
+    A = rays @ (K_src @ R).T  # projective image of the ref ray's direction in src
+    B = K_src @ t
+    f = np.concatenate([foot, ones], axis=-1)
+    axf = np.cross(A, f)
+    bxf = np.cross(np.broadcast_to(B, f.shape), f)
+    den = np.einsum("...i,...i->...", axf, axf)
+    num = -np.einsum("...i,...i->...", axf, bxf)
+    ok = den > 1e-18 * np.einsum("...i,...i->...", A, A) * np.einsum("...i,...i->...", f, f)
+    ok &= float(t @ t) > 0.0
+    return np.where(ok, num / np.where(ok, den, 1.0), np.nan)
+
+
+def ray_angle(ref_to_src: np.ndarray, points_ref: np.ndarray) -> np.ndarray:
+    """Angle in radians (...) at 3-D points (..., 3) (ref-camera coords) between the rays to both camera centres."""
+    R, t = ref_to_src[:3, :3], ref_to_src[:3, 3]
+    c_src = -R.T @ t
+    a = points_ref
+    b = points_ref - c_src
+    cross = np.linalg.norm(np.cross(a, b), axis=-1)
+    dot = np.einsum("...i,...i->...", a, b)
+    return np.arctan2(cross, dot)
