@@ -23,6 +23,8 @@ class FrameInputs:
     sparse_points: (M, 3) float64 world points of the SfM model seen in this frame (may be empty).
     epipolar_confidence: (H, W) float32 C_ep before masking (high on people who are in fact static),
         or None when unknown.
+    human_parallax_depth: (H, W) float32 D_pp on human pixels before the human mask zeroed it (0 elsewhere
+        and where invalid): usable depth for people who stand still (high epipolar_confidence), or None.
     index: 0-based frame number.
     """
 
@@ -34,6 +36,7 @@ class FrameInputs:
     camera: Camera
     sparse_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     epipolar_confidence: np.ndarray | None = None
+    human_parallax_depth: np.ndarray | None = None
     index: int = 0
 
 
