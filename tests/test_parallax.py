@@ -1,0 +1,221 @@
+"""Depth from motion parallax and its confidence: analytic cases first, then ground truth from mcfx.synth."""
+
+import cv2
+import numpy as np
+import pytest
+
+from mcfx.flow import DISFlow
+from mcfx.geometry import (
+    Camera,
+    backproject,
+    pixel_grid,
+    project,
+    relative_pose,
+    transform_points,
+    triangulate_ref_depth,
+)
+from mcfx.parallax import (
+    ParallaxParams,
+    SourceView,
+    angle_confidence,
+    edge_confidence,
+    epipolar_confidence,
+    frame_parallax,
+    fuse_candidates,
+    lr_confidence,
+    pair_parallax,
+)
+
+H, W = 96, 160
+K = np.array([[150.0, 0, (W - 1) / 2], [0, 150.0, (H - 1) / 2], [0, 0, 1]])
+
+
+def _pose(rotvec, t):
+    T = np.eye(4)
+    T[:3, :3] = cv2.Rodrigues(np.asarray(rotvec, float))[0]
+    T[:3, 3] = t
+    return T
+
+
+def _rigid_flow(depth, ref, src):
+    """Exact flow (H, W, 2) of a static scene with the given ref depth, ref -> src."""
+    pts = transform_points(relative_pose(ref, src), backproject(depth, ref.K))
+    uv, _ = project(pts, src.K)
+    return (uv - pixel_grid(*depth.shape)).astype(np.float32)
+
+
+def _scene_depth(seed=0):
+    rng = np.random.default_rng(seed)
+    coarse = rng.uniform(2.0, 8.0, (6, 10))
+    return cv2.resize(coarse, (W, H), interpolation=cv2.INTER_CUBIC).clip(1.5, 10.0)
+
+
+REF = Camera(K, np.eye(4))
+SIDE = Camera(K, _pose([0.01, -0.03, 0.005], [-0.25, 0.02, 0.03]))  # mostly sideways: good parallax
+
+
+# --- triangulation ----------------------------------------------------------------------------------------
+
+
+def test_triangulation_stereo_closed_form():
+    # Rectified stereo (baseline b along x): depth = f b / disparity exactly.
+    b = 0.3
+    src = Camera(K, _pose([0, 0, 0], [-b, 0, 0]))
+    disparity = np.full((H, W), 7.5)
+    uv = pixel_grid(H, W)
+    q = uv - np.stack([disparity, np.zeros_like(disparity)], -1)
+    z = triangulate_ref_depth(K, K, relative_pose(REF, src), uv, q)
+    assert np.allclose(z, K[0, 0] * b / 7.5, rtol=1e-12)
+
+
+def test_triangulation_recovers_depth_general_motion():
+    depth = _scene_depth()
+    flow = _rigid_flow(depth, REF, SIDE)
+    pp = pair_parallax(REF, SIDE, flow, -flow * 0, ParallaxParams(edge_radius_px=0))
+    # Exact rigid flow (float32): depth to 1e-4 relative; ray angle is the true triangulation angle.
+    ok = pp.depth > 0
+    assert ok.mean() > 0.9
+    assert np.abs(pp.depth[ok] / depth[ok] - 1).max() < 1e-4
+
+
+def test_triangulation_is_least_squares_with_noise_along_and_across_the_epipolar_line():
+    depth = _scene_depth(1)
+    flow = _rigid_flow(depth, REF, SIDE).astype(np.float64)
+    rng = np.random.default_rng(0)
+    uv = pixel_grid(H, W)
+    # Noise across the epipolar line must not change the depth (it is projected away).
+    T = relative_pose(REF, SIDE)
+    from mcfx.geometry import epipolar_residual, fundamental_matrix
+
+    F = fundamental_matrix(REF, SIDE)
+    line = uv[..., 0, None] * F[:, 0] + uv[..., 1, None] * F[:, 1] + F[:, 2]
+    normal = line[..., :2] / np.linalg.norm(line[..., :2], axis=-1, keepdims=True)
+    q = uv + flow + normal * rng.normal(0, 1.0, (H, W, 1))
+    z = triangulate_ref_depth(K, K, T, uv, q)
+    assert np.nanmax(np.abs(z / depth - 1)) < 1e-6
+    gamma, _ = epipolar_residual(F, uv, q)
+    assert np.median(gamma) > 0.5
+
+
+# --- confidence terms -------------------------------------------------------------------------------------
+
+
+def test_confidence_formulas_match_the_official_thresholds():
+    assert lr_confidence(np.array([0.0, 0.5, 1.0, 2.0, np.inf])).tolist() == pytest.approx([1, 0.75, 0, 0, 0])
+    assert epipolar_confidence(np.array([0.0, 1.0, 2.0, 3.0])).tolist() == pytest.approx([1, 0.75, 0, 0])
+    assert angle_confidence(np.array([0.0, 0.5, 1.0, 5.0, np.nan])).tolist() == pytest.approx([0, 0.75, 1, 1, 0])
+
+
+def test_epipolar_confidence_one_on_rigid_flow_zero_when_constraint_broken():
+    depth = _scene_depth(2)
+    flow = _rigid_flow(depth, REF, SIDE)
+    pp = pair_parallax(REF, SIDE, flow, None)
+    inside = np.isfinite(pp.fb_error)
+    assert pp.epipolar_error[inside].max() < 1e-3
+    assert pp.c_ep[inside].min() > 0.999
+    # An independently moving object: 3 px motion perpendicular to the epipolar lines.
+    from mcfx.geometry import fundamental_matrix
+
+    F = fundamental_matrix(REF, SIDE)
+    uv = pixel_grid(H, W)
+    line = uv[..., 0, None] * F[:, 0] + uv[..., 1, None] * F[:, 1] + F[:, 2]
+    normal = (line[..., :2] / np.linalg.norm(line[..., :2], axis=-1, keepdims=True)).astype(np.float32)
+    moved = pair_parallax(REF, SIDE, flow + 3.0 * normal, None)
+    ins = np.isfinite(moved.fb_error)
+    assert np.allclose(moved.epipolar_error[ins], 3.0, atol=1e-3)
+    assert moved.c_ep[ins].max() == 0.0
+    assert moved.confidence[ins].max() == 0.0
+
+
+def test_angle_confidence_small_near_the_epipole():
+    # Forward motion: the epipole is the principal point; rays there are nearly parallel.
+    fwd = Camera(K, _pose([0, 0, 0], [0, 0, -0.3]))
+    depth = np.full((H, W), 4.0)
+    pp = pair_parallax(REF, fwd, _rigid_flow(depth, REF, fwd), None, ParallaxParams(edge_radius_px=0))
+    cy, cx = H // 2, W // 2
+    assert pp.c_pa[cy - 1 : cy + 1, cx - 1 : cx + 1].max() < 0.1
+    assert pp.c_pa[cy, cx] < pp.c_pa[5, 5]
+    # With sideways motion the same scene has full parallax confidence nearly everywhere.
+    side = pair_parallax(REF, SIDE, _rigid_flow(depth, REF, SIDE), None, ParallaxParams(edge_radius_px=0))
+    assert np.median(side.c_pa[np.isfinite(side.fb_error)]) > 0.99
+
+
+def test_pure_rotation_gives_no_parallax_confidence():
+    rot = Camera(K, _pose([0.02, -0.05, 0.01], [0, 0, 0]))
+    depth = _scene_depth(3)
+    pp = pair_parallax(REF, rot, _rigid_flow(depth, REF, rot), None)
+    assert pp.c_pa.max() < 1e-6
+    assert pp.confidence.max() < 1e-6
+    # A tiny baseline (1 mm at 2-10 m) is nearly as bad: C_pa stays far below the 0.25 threshold.
+    tiny = Camera(K, _pose([0.02, -0.05, 0.01], [0.001, 0, 0]))
+    pt = pair_parallax(REF, tiny, _rigid_flow(depth, REF, tiny), None)
+    assert pt.c_pa.max() < 0.1
+
+
+def test_lr_confidence_from_inconsistent_backward_flow():
+    depth = _scene_depth(4)
+    fw = _rigid_flow(depth, REF, SIDE)
+    bw = _rigid_flow(np.full((H, W), 4.0), SIDE, REF)  # wrong on purpose except near depth 4
+    pp = pair_parallax(REF, SIDE, fw, bw)
+    far = np.abs(depth - 4.0) > 2.0
+    assert np.median(pp.c_lr[far & np.isfinite(pp.fb_error)]) < 0.1
+
+
+def test_edge_confidence_drops_only_near_depth_jumps():
+    depth = np.full((H, W), 5.0)
+    depth[:, W // 2 :] = 2.5
+    e = edge_confidence(depth, np.ones_like(depth, bool), radius_px=3, log_jump=0.08)
+    assert e[:, W // 2 - 3 : W // 2 + 3].max() == 0.0
+    assert e[:, : W // 2 - 4].min() == 1.0 and e[:, W // 2 + 4 :].min() == 1.0
+    assert edge_confidence(depth, np.ones_like(depth, bool), 0, 0.08).min() == 1.0
+
+
+# --- fusion ---------------------------------------------------------------------------------------------
+
+
+def test_fusion_weighted_median_fills_holes_and_flags_disagreement():
+    d = np.array([[[2.0, 2.0, 2.0, 2.0]], [[2.1, 0.0, 9.0, 3.0]], [[1.9, 3.0, 2.02, 3.0]]])  # (K=3, 1, 4)
+    c = np.array([[[0.9, 0.1, 0.9, 0.3]], [[0.5, 0.0, 0.3, 0.9]], [[0.5, 0.8, 0.4, 0.9]]])
+    depth, conf, count = fuse_candidates(d, c)
+    # px0: median of {1.9, 2.0, 2.1} weighted -> 2.0; px1: only source 2 is valid -> 3.0 (hole filled)
+    assert depth[0, 0] == pytest.approx(2.0) and depth[0, 1] == pytest.approx(3.0)
+    # px2: the outlier 9.0 is rejected; agreeing weight 1.3 of 1.6 -> conf 0.9 * 1.3/1.6
+    assert depth[0, 2] == pytest.approx(2.0) and conf[0, 2] == pytest.approx(0.9 * 1.3 / 1.6, rel=1e-6)
+    # px3: two confident sources say 3.0 against a weak 2.0
+    assert depth[0, 3] == pytest.approx(3.0)
+    assert count.tolist() == [[3, 1, 3, 3]]
+
+
+# --- end to end with real flow on an exactly rendered plane ------------------------------------------------
+
+
+def _plane_pair(src_pose):
+    """Ref image of a textured tilted plane and the exact src image (homography) plus GT ref depth."""
+    rng = np.random.default_rng(7)
+    # Multi-octave noise: structure at every scale, as DIS's coarse-to-fine search needs.
+    tex = sum(cv2.resize(rng.random((H // s, W // s, 3)), (W, H), interpolation=cv2.INTER_CUBIC) for s in (16, 8, 4, 2, 1))
+    tex = cv2.normalize(tex, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    n, d = np.array([0.2, -0.1, 1.0]), 4.0  # plane n.X = d in ref coordinates
+    rays = np.concatenate([pixel_grid(H, W), np.ones((H, W, 1))], -1) @ np.linalg.inv(K).T
+    depth = d / (rays @ n)
+    T = src_pose
+    Hm = K @ (T[:3, :3] + np.outer(T[:3, 3], n) / d) @ np.linalg.inv(K)
+    src = cv2.warpPerspective(tex, Hm, (W, H), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
+    return tex, src, depth
+
+
+def test_frame_parallax_on_rendered_plane_with_dis_flow():
+    T = _pose([0.005, -0.02, 0.0], [-0.2, 0.03, 0.02])
+    ref_rgb, src_rgb, depth = _plane_pair(T)
+    human = np.zeros((H, W), bool)
+    human[40:60, 70:90] = True
+    res = frame_parallax(ref_rgb, REF, [SourceView(3, src_rgb, Camera(K, T))], human, DISFlow("medium"))
+    ok = res.depth > 0
+    assert res.sources == (3,)
+    assert not ok[human].any() and (res.depth_unmasked[human] > 0).mean() > 0.5
+    assert ok[~human].mean() > 0.7
+    rel = np.abs(res.depth[ok] / depth[ok] - 1)
+    assert np.median(rel) < 0.01 and np.percentile(rel, 90) < 0.03
+    assert res.confidence[ok].min() >= 0.25 and (res.confidence[~ok] == 0).all()
+    npz = res.to_npz_dict()
+    assert npz["depth"].dtype == np.float32 and npz["sources"].tolist() == [3]
