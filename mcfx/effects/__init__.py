@@ -1,0 +1,1 @@
+"""Depth-based video effects: defocus, stereo, people removal, insertion."""
