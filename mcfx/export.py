@@ -17,7 +17,7 @@ from mcfx.workspace import atomic_write_bytes, atomic_write_image
 
 @dataclass(frozen=True)
 class InverseDepthRange:
-    """The clip-wide range used to normalise inverse depth: value = (1/z - near_inv) / (far_inv... )."""
+    """The clip-wide range of inverse depth: normalised value = (1/z - min_inverse) / (max_inverse - min_inverse)."""
 
     min_inverse: float
     max_inverse: float
@@ -29,45 +29,52 @@ class InverseDepthRange:
 
 def clip_inverse_depth_range(depths: list[np.ndarray], low: float = 0.5, high: float = 99.5) -> InverseDepthRange:
     """One range for the whole clip (robust percentiles), so exported frames do not flicker."""
-    sample = np.concatenate([(1.0 / np.maximum(d, 1e-9))[::4, ::4].ravel() for d in depths])
+    stride = 4 if depths[0].size * len(depths) > 4_000_000 else 1
+    sample = np.concatenate([(1.0 / np.maximum(d, 1e-9))[::stride, ::stride].ravel() for d in depths])
     lo, hi = np.percentile(sample, [low, high])
     return InverseDepthRange(float(lo), float(max(hi, lo * 1.0001 + 1e-12)))
 
 
-def guided_filter(guide: np.ndarray, src: np.ndarray, radius: int, eps: float) -> np.ndarray:
-    """He et al.'s guided filter with a grey guide (H, W) float32 in [0, 1] and source (H, W) float32."""
-    ksize = (2 * radius + 1, 2 * radius + 1)
-
-    def box(x: np.ndarray) -> np.ndarray:
-        return cv2.boxFilter(x, -1, ksize, borderType=cv2.BORDER_REFLECT)
-
-    mean_i, mean_p = box(guide), box(src)
-    cov_ip = box(guide * src) - mean_i * mean_p
-    var_i = box(guide * guide) - mean_i * mean_i
-    a = cov_ip / (var_i + eps)
-    b = mean_p - a * mean_i
-    return box(a) * guide + box(b)
-
-
-def upsample_depth(depth: np.ndarray, guide_rgb: np.ndarray, size: tuple[int, int] | None = None) -> np.ndarray:
+def upsample_depth(depth: np.ndarray, guide_rgb: np.ndarray, size: tuple[int, int] | None = None,
+                   sigma_color: float = 10.0, radius: int = 2) -> np.ndarray:
     """Depth (h, w) upsampled to `size` = (W, H) (default: the guide's size), edges snapped to the guide.
 
-    Bilinear upsampling of log depth, then a guided filter steered by the full-resolution image, so depth
-    edges follow image edges instead of the working-resolution pixel grid. Returns float32 > 0.
+    Joint bilateral upsampling (Kopf et al. 2007) in log depth: each output pixel averages the nearby
+    working-resolution depths, weighted by distance and by how similar the full-resolution pixel's colour
+    is to each low-resolution sample's colour, so depth edges follow image edges instead of the
+    working-resolution pixel grid. `radius`: taps per side in low-resolution pixels; `sigma_color`: in
+    8-bit colour units. Returns float32 > 0.
     """
     if size is None:
         size = (guide_rgb.shape[1], guide_rgb.shape[0])
-    log_depth = np.log(np.maximum(depth, 1e-9)).astype(np.float32)
-    up = cv2.resize(log_depth, size, interpolation=cv2.INTER_LINEAR)
-    if size == (depth.shape[1], depth.shape[0]):
+    h, w = depth.shape
+    if tuple(size) == (w, h):
         return depth.astype(np.float32)
-    guide = guide_rgb if guide_rgb.shape[:2] == (size[1], size[0]) else cv2.resize(guide_rgb, size)
-    grey = cv2.cvtColor(guide, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
-    scale = size[0] / depth.shape[1]
-    radius = max(1, int(round(scale * 1.5)))
-    # eps in guide units squared: small enough to follow real edges, large enough to ignore texture
-    refined = guided_filter(grey, up, radius, eps=1e-3)
-    return np.exp(refined).astype(np.float32)
+    big_w, big_h = size
+    guide = guide_rgb if guide_rgb.shape[:2] == (big_h, big_w) else cv2.resize(guide_rgb, size)
+    guide = guide.astype(np.float32)
+    low_guide = cv2.resize(guide, (w, h), interpolation=cv2.INTER_AREA)
+    log_depth = np.log(np.maximum(depth, 1e-9)).astype(np.float32)
+    # output pixel centres in low-resolution pixel coordinates
+    x = ((np.arange(big_w) + 0.5) * w / big_w - 0.5).astype(np.float32)
+    y = ((np.arange(big_h) + 0.5) * h / big_h - 0.5).astype(np.float32)
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    inv_two_sc2 = 1.0 / (2.0 * sigma_color**2)
+    acc = np.zeros((big_h, big_w), np.float32)
+    wsum = np.zeros((big_h, big_w), np.float32)
+    for dy in range(1 - radius, radius + 1):
+        yi = np.clip(y0 + dy, 0, h - 1)
+        wy = np.exp(-((y - yi) ** 2) / 2.0).astype(np.float32)  # spatial sigma = 1 low-res pixel
+        for dx in range(1 - radius, radius + 1):
+            xi = np.clip(x0 + dx, 0, w - 1)
+            wx = np.exp(-((x - xi) ** 2) / 2.0).astype(np.float32)
+            diff = guide - low_guide[yi[:, None], xi[None, :]]
+            weight = (wy[:, None] * wx[None, :]) * np.exp(-np.einsum("ijc,ijc->ij", diff, diff) * inv_two_sc2)
+            acc += weight * log_depth[yi[:, None], xi[None, :]]
+            wsum += weight
+    fallback = cv2.resize(log_depth, size, interpolation=cv2.INTER_LINEAR)
+    out = np.where(wsum > 1e-6, acc / np.maximum(wsum, 1e-12), fallback)
+    return np.exp(out).astype(np.float32)
 
 
 def write_png16(path: str | Path, depth: np.ndarray, depth_range: InverseDepthRange) -> None:
