@@ -51,6 +51,8 @@ class ParallaxParams:
     edge_log_jump: float = 0.08
     # Fusion: candidates within this relative depth of the weighted median count as agreeing.
     fusion_agreement: float = 0.05
+    # Flow backend used when none is passed explicitly (a `mcfx.flow.PRESETS` name).
+    flow_preset: str = "medium"
 
 
 @dataclass(frozen=True)
@@ -300,11 +302,11 @@ def frame_parallax(
 
     ref_rgb: (H, W, 3) uint8 RGB; sources: the frame's source views (same size, e.g. from pairs.json);
     cameras at this image resolution; human_mask: (H, W) bool or uint8 (nonzero = person) or None;
-    backend: flow backend (default DISFlow("medium")).
+    backend: flow backend (default DISFlow(params.flow_preset)).
     """
     if not sources:
         raise ValueError("frame_parallax needs at least one source view")
-    backend = backend or DISFlow("medium")
+    backend = backend or DISFlow(params.flow_preset)
     pairs = []
     for s in sources:
         if s.rgb.shape[:2] != ref_rgb.shape[:2]:
@@ -331,6 +333,7 @@ def clip_parallax(
     -> source indices (e.g. built from pairs.json); human_masks: per frame or None.
     """
     progress = progress or Progress(quiet=True)
+    backend = backend or DISFlow(params.flow_preset)
     refs = sorted(sources_of)
     with progress.stage("parallax", total=len(refs)) as tick:
         for r in refs:
@@ -341,3 +344,109 @@ def clip_parallax(
             mask = None if human_masks is None else human_masks[r]
             yield r, frame_parallax(frames[r], cameras[r], srcs, mask, backend, params)
             tick.advance()
+
+
+def preview_frame(rgb: np.ndarray, result: ParallaxDepth, inverse_range: tuple[float, float] | None = None) -> np.ndarray:
+    """Side-by-side (H, 3 W, 3) uint8: frame | D_pp (turbo on inverse depth, black = invalid) | C (grey).
+
+    inverse_range: (min, max) of 1/depth for the colour scale, one for the whole clip so colours do not
+    flicker; default: this frame's 1st-99th percentile.
+    """
+    depth = result.depth
+    valid = depth > 0
+    inv = np.where(valid, 1.0 / np.where(valid, depth, 1.0), 0.0)
+    if inverse_range is None:
+        lo, hi = np.percentile(inv[valid], [1, 99]) if valid.any() else (0.0, 1.0)
+    else:
+        lo, hi = inverse_range
+    grey = np.clip((inv - lo) / max(hi - lo, 1e-12), 0, 1)
+    colour = cv2.applyColorMap(np.round(grey * 255).astype(np.uint8), cv2.COLORMAP_TURBO)[..., ::-1]
+    colour = np.where(valid[..., None], colour, 0).astype(np.uint8)
+    conf = np.repeat(np.round(result.confidence * 255).astype(np.uint8)[..., None], 3, axis=2)
+    return np.concatenate([np.asarray(rgb, np.uint8), colour, conf], axis=1)
+
+
+def sources_from_pairs(pairs: Sequence[dict], n_sources: int) -> dict[int, list[int]]:
+    """ref -> up to n_sources source indices from pairs.json rows {"ref", "src", "baseline", "overlap"},
+    best (largest baseline * overlap, the paper's d * o) first."""
+    by_ref: dict[int, list[tuple[float, int]]] = {}
+    for p in pairs:
+        score = float(p.get("baseline", 0.0)) * float(p.get("overlap", 1.0))
+        by_ref.setdefault(int(p["ref"]), []).append((score, int(p["src"])))
+    out = {}
+    for ref, cands in by_ref.items():
+        seen: list[int] = []
+        for _, s in sorted(cands, key=lambda c: -c[0]):
+            if s != ref and s not in seen:
+                seen.append(s)
+        out[ref] = seen[:n_sources]
+    return out
+
+
+def run_workspace_stage(ws, params: ParallaxParams = ParallaxParams(), n_sources: int = 3, force: bool = False,
+                        preview: bool = False, progress: Progress | None = None) -> dict:
+    """The parallax stage on a clip workspace: reads frames, cameras.json, pairs.json (and person masks when
+    the people stage has run), writes parallax/%05d.npz (resuming frame by frame) and optionally
+    parallax_preview.mp4. Returns a summary dict (frames, coverage, coverage_single, preview)."""
+    from dataclasses import asdict
+
+    from mcfx.errors import McfxError
+    from mcfx.workspace import atomic_save_npz
+
+    progress = progress or Progress(quiet=True)
+    if not (ws.path / "cameras.json").exists() or not (ws.path / "pairs.json").exists():
+        raise McfxError(f"{ws.path} has no cameras.json / pairs.json yet",
+                        "run `mcfx depth CLIP` (or the camera solve) first")
+    frames = ws.frames()
+    cams_json = ws.load_camera_json()["frames"]
+    cams = ws.load_cameras()
+    cameras = [c if f.get("registered", True) else None for c, f in zip(cams, cams_json)]
+    sources_of = sources_from_pairs(ws.load_pairs(), n_sources)
+    people_done = bool(ws.manifest["stages"].get("people", {}).get("complete"))
+    masks = [ws.load_people_mask(i) for i in range(ws.n_frames)] if people_done else None
+    stage = ws.stage("parallax", {"params": asdict(params), "masks": masks is not None, "n_sources": n_sources},
+                     depends_on=["pairs"] + (["people"] if people_done else []), outputs=["parallax"])
+    if stage.done and not force:
+        progress.message("parallax: cached")
+    else:
+        stage.begin(force=force)
+        todo = {r: s for r, s in sources_of.items() if not ws.parallax_path(r).exists()}
+        for index, result in clip_parallax(frames, cameras, todo, masks, params=params, progress=progress):
+            atomic_save_npz(ws.parallax_path(index), **result.to_npz_dict())
+        stage.finish()
+    done = [i for i in range(ws.n_frames) if ws.parallax_path(i).exists()]
+    cov, cov1 = [], []
+    for i in done:
+        d = ws.load_parallax(i)
+        env = ~masks[i] if masks is not None else np.ones(d["depth"].shape, bool)
+        cov.append(float((d["depth"][env] > 0).mean()) if env.any() else 0.0)
+        cov1.append(float(d.get("coverage_single", np.nan)))
+    summary = {"frames": len(done), "coverage": float(np.mean(cov)) if cov else 0.0,
+               "coverage_single": float(np.nanmean(cov1)) if cov1 else 0.0, "flow": params.flow_preset,
+               "n_sources": n_sources}
+    if preview and done:
+        summary["preview"] = str(write_preview(ws, done, frames))
+    stage_record = ws.manifest["stages"].get("parallax", {})
+    stage_record["summary"] = {k: v for k, v in summary.items() if k != "preview"}
+    ws.save_manifest()
+    return summary
+
+
+def write_preview(ws, indices: Sequence[int], frames) -> "Path":
+    """parallax_preview.mp4 in the workspace: frame | D_pp | C for the given frames, one colour scale."""
+    from pathlib import Path
+
+    from mcfx.video import VideoWriter
+
+    results = {i: ws.load_parallax(i) for i in indices}
+    inv = np.concatenate([1.0 / r["depth"][r["depth"] > 0][::7] for r in results.values()] or [np.ones(1)])
+    rng = tuple(np.percentile(inv, [1, 99])) if inv.size else (0.0, 1.0)
+    h, w = frames.shape[1:3]
+    path = Path(ws.path) / "parallax_preview.mp4"
+    with VideoWriter(path, ws.fps, (3 * w, h)) as writer:
+        for i in indices:
+            r = results[i]
+            view = ParallaxDepth(r["depth"], r["confidence"], r["epipolar_confidence"], r["depth"], r["confidence"],
+                                 r["source_count"], tuple(r["sources"].tolist()))
+            writer.write(preview_frame(np.asarray(frames[i]), view, rng))
+    return path
