@@ -1,0 +1,463 @@
+"""The weight-free depth engine: image-guided completion of D_pp plus a standing-person prior.
+
+Why: without the paper's network, D_pp alone has holes exactly where the interesting content is (people,
+the ring around them, depth edges). Nearest-valid fill or inpainting paints each person with the wall
+behind. This engine instead
+
+1. fits the floor plane once per batch, in world coordinates (RANSAC on back-projected confident D_pp of
+   the lower image plus the SfM points, normal near the cameras' "up"), so it is the same plane in every frame;
+2. gives every person instance (connected component of the people mask) a depth prior: the ray through
+   the person's lowest visible pixel (ground contact) meets the floor, and the person is an upright plane
+   through that point, facing the camera. Hidden contacts (bottom touches the image border, furniture or
+   another person in front) fall back to the occluder's depth at the person's bottom (a lower bound), then to
+   the nearest confident environment depth there. People whose pixels have high C_ep *and* valid D_pp
+   (people who are in fact static) keep their parallax depth instead;
+3. solves an edge-aware weighted least squares (colourisation-style) problem in log depth: data = D_pp with
+   weight C (dropped in a thin ring around people, where flow halos live), person priors and SfM points;
+   smoothness = image-affinity weighted differences between 4-neighbours, cut across person boundaries so
+   people and background do not bleed into each other. Solved coarse-to-fine: a direct solve at 1/4
+   resolution, then preconditioned conjugate gradients at full resolution from that start.
+
+Output: (H, W) float32 camera z in the solve's scene units, every pixel > 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import cv2
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from scipy import ndimage
+
+from mcfx.engines.base import FrameInputs
+from mcfx.engines.baselines import fallback_depth
+from mcfx.geometry import Camera, backproject, pixel_grid, transform_points
+from mcfx.progress import Progress
+
+
+# --------------------------------------------------------------------------------------------- floor plane
+@dataclass(frozen=True)
+class Plane:
+    """Plane n . X + d = 0 with unit normal n (3,); the side the cameras are on has n . X + d > 0."""
+
+    normal: np.ndarray
+    offset: float
+
+    def in_camera(self, camera: Camera) -> "Plane":
+        """The same plane in this camera's coordinates."""
+        c2w = camera.cam_to_world
+        n_c = c2w[:3, :3].T @ self.normal
+        d_c = float(self.normal @ c2w[:3, 3] + self.offset)
+        return Plane(n_c, d_c)
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """Signed distance of points (..., 3)."""
+        return points @ self.normal + self.offset
+
+
+def fit_floor_plane(
+    points_world: np.ndarray,
+    up_world: np.ndarray,
+    camera_centers: np.ndarray,
+    *,
+    max_tilt_deg: float = 35.0,
+    threshold: float | None = None,
+    iterations: int = 300,
+    min_inlier_fraction: float = 0.08,
+    seed: int = 0,
+) -> Plane | None:
+    """RANSAC floor plane from world points.
+
+    points_world: (N, 3); up_world: (3,) unit "up" of the cameras (minus their mean image-down axis);
+    camera_centers: (F, 3). Candidates must have a normal within max_tilt_deg of up and every camera above
+    them. threshold: inlier distance in scene units (default 1% of the points' median distance from the
+    cameras). Returns the plane refit by least squares on the inliers, or None when no plane qualifies.
+    """
+    pts = np.asarray(points_world, np.float64)
+    if len(pts) < 30:
+        return None
+    rng = np.random.default_rng(seed)
+    scale = float(np.median(np.linalg.norm(pts - camera_centers.mean(axis=0), axis=1)))
+    tau = threshold if threshold is not None else 0.01 * scale
+    cos_tilt = np.cos(np.deg2rad(max_tilt_deg))
+    idx = rng.integers(0, len(pts), size=(iterations, 3))
+    a, b, c = pts[idx[:, 0]], pts[idx[:, 1]], pts[idx[:, 2]]
+    n = np.cross(b - a, c - a)
+    norm = np.linalg.norm(n, axis=1)
+    ok = norm > 1e-12
+    n = n[ok] / norm[ok, None]
+    a = a[ok]
+    n *= np.sign(n @ up_world)[:, None] + (n @ up_world == 0)[:, None]
+    d = -np.einsum("ij,ij->i", n, a)
+    keep = (n @ up_world) >= cos_tilt
+    keep &= np.all(camera_centers @ n.T + d > tau, axis=0)
+    if not keep.any():
+        return None
+    n, d = n[keep], d[keep]
+    counts = (np.abs(pts @ n.T + d) < tau).sum(axis=0)
+    best = int(np.argmax(counts))
+    if counts[best] < min_inlier_fraction * len(pts):
+        return None
+    inl = np.abs(pts @ n[best] + d[best]) < tau
+    for _ in range(2):  # least-squares refits on the inliers
+        q = pts[inl]
+        centroid = q.mean(axis=0)
+        normal = np.linalg.svd(q - centroid, full_matrices=False)[2][-1]
+        if normal @ up_world < 0:
+            normal = -normal
+        off = -float(normal @ centroid)
+        inl = np.abs(pts @ normal + off) < tau
+        if inl.sum() < 3:
+            return None
+    if normal @ up_world < cos_tilt or np.any(camera_centers @ normal + off <= 0):
+        return None
+    return Plane(normal, off)
+
+
+# --------------------------------------------------------------------------------------------- WLS solve
+def _edge_weights(image: np.ndarray, labels: np.ndarray, sigma: float, cut: float) -> tuple[np.ndarray, np.ndarray]:
+    """Affinities of horizontal (H, W-1) and vertical (H-1, W) neighbours from colour and label changes."""
+    img = image.astype(np.float32) / 255.0
+    dx = np.sum((img[:, 1:] - img[:, :-1]) ** 2, axis=-1)
+    dy = np.sum((img[1:] - img[:-1]) ** 2, axis=-1)
+    ax = np.exp(-dx / (2 * sigma**2)) + 1e-3
+    ay = np.exp(-dy / (2 * sigma**2)) + 1e-3
+    ax = np.where(labels[:, 1:] != labels[:, :-1], ax * cut, ax)
+    ay = np.where(labels[1:] != labels[:-1], ay * cut, ay)
+    return ax, ay
+
+
+def _system(weights: np.ndarray, ax: np.ndarray, ay: np.ndarray, smoothness: float) -> sp.csr_matrix:
+    """(W + smoothness * L) as a sparse (N, N) matrix for an (H, W) grid."""
+    h, w = weights.shape
+    n = h * w
+    hx = np.zeros((h, w))
+    hx[:, :-1] = ax
+    hy = np.zeros((h, w))
+    hy[:-1] = ay
+    hx, hy = smoothness * hx.ravel(), smoothness * hy.ravel()
+    diag = weights.ravel().astype(np.float64) + hx + hy
+    diag[1:] += hx[:-1]
+    diag[w:] += hy[:-w]
+    return sp.diags(
+        [diag, -hx[:-1], -hx[:-1], -hy[:-w], -hy[:-w]], [0, 1, -1, w, -w], shape=(n, n), format="csr"
+    )
+
+
+def wls_complete(
+    log_data: np.ndarray,
+    weights: np.ndarray,
+    image: np.ndarray,
+    labels: np.ndarray,
+    *,
+    smoothness: float = 1.0,
+    sigma: float = 0.06,
+    cut: float = 0.02,
+    coarse: int = 4,
+    tol: float = 1e-5,
+    max_iter: int = 300,
+) -> np.ndarray:
+    """Edge-aware weighted least squares: argmin_x sum w (x - y)^2 + smoothness * sum a_pq (x_p - x_q)^2.
+
+    log_data: (H, W) y (any value where weights == 0); weights: (H, W) >= 0, not all zero;
+    image: (H, W, 3) uint8 guide; labels: (H, W) int, edges between different labels get affinity * cut.
+    Coarse-to-fine: exact solve at 1/coarse resolution, then Jacobi-preconditioned CG at full resolution.
+    Returns x (H, W) float64.
+    """
+    h, w = weights.shape
+    wts = weights.astype(np.float64)
+    y = np.where(wts > 0, log_data, 0.0).astype(np.float64)
+    if not (wts > 0).any():
+        raise ValueError("wls_complete needs at least one pixel with positive weight")
+    x0 = None
+    if coarse > 1 and min(h, w) >= 8 * coarse:
+        hc, wc = h // coarse, w // coarse
+        crop = (slice(0, hc * coarse), slice(0, wc * coarse))
+        blk = lambda a: a[crop].reshape(hc, coarse, wc, coarse).sum(axis=(1, 3))  # noqa: E731
+        wc_ = blk(wts)
+        yc = np.where(wc_ > 0, blk(wts * y) / np.maximum(wc_, 1e-12), 0.0)
+        img_c = cv2.resize(image[crop], (wc, hc), interpolation=cv2.INTER_AREA)
+        lab_c = labels[crop][coarse // 2 :: coarse, coarse // 2 :: coarse][:hc, :wc]
+        if (wc_ > 0).any():
+            axc, ayc = _edge_weights(img_c, lab_c, sigma, cut)
+            A = _system(wc_, axc, ayc, smoothness)
+            xc = spla.spsolve(A.tocsc(), (wc_ * yc).ravel()).reshape(hc, wc)
+            x0 = cv2.resize(xc.astype(np.float32), (wc * coarse, hc * coarse), interpolation=cv2.INTER_LINEAR)
+            x0 = cv2.copyMakeBorder(x0, 0, h - hc * coarse, 0, w - wc * coarse, cv2.BORDER_REPLICATE)
+            x0 = x0.astype(np.float64).ravel()
+    ax, ay = _edge_weights(image, labels, sigma, cut)
+    A = _system(wts, ax, ay, smoothness)
+    b = (wts * y).ravel()
+    if x0 is None:
+        x0 = np.full(h * w, float(np.sum(b) / np.sum(wts)))
+    M = sp.diags(1.0 / A.diagonal())
+    x, _ = spla.cg(A, b, x0=x0, rtol=tol, maxiter=max_iter, M=M)
+    return x.reshape(h, w)
+
+
+# --------------------------------------------------------------------------------------------- people
+def _human_parallax(f: FrameInputs) -> np.ndarray:
+    """D_pp on people before masking (H, W): FrameInputs.human_parallax_depth, else what D_pp has there."""
+    src = f.human_parallax_depth if f.human_parallax_depth is not None else f.parallax_depth
+    d = np.nan_to_num(np.asarray(src, np.float64))
+    return np.where(f.human_mask & (d > 0), d, 0.0)
+
+
+@dataclass(frozen=True)
+class PersonPrior:
+    """What the engine decided for one person instance in one frame (for reports and tests)."""
+
+    label: int
+    pixels: int
+    kind: str  # "contact", "static", "occluded_object", "occluded_person", "border", "nearest_env", "none"
+    depth: float  # depth at the contact/anchor pixel (0 for "static" / "none")
+
+
+def _rays(K: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Camera rays (..., 3) with z = 1 through pixels (u, v)."""
+    return np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1)
+
+
+def _ray_plane_depth(rays: np.ndarray, plane: Plane) -> np.ndarray:
+    """z (=t for z-normalised rays) where rays from the camera centre meet the plane (camera coords); NaN if not in front."""
+    den = rays @ plane.normal
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = -plane.offset / den
+    return np.where((den < -1e-9) & (t > 0), t, np.nan)
+
+
+def _upright_plane_depth(K: np.ndarray, contact: np.ndarray, floor_c: Plane, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Depth (N,) of pixels (u, v) on the vertical plane through contact (3,) facing the camera."""
+    horiz = contact - (contact @ floor_c.normal) * floor_c.normal
+    m = horiz / max(np.linalg.norm(horiz), 1e-12)
+    r = _rays(K, u, v)
+    den = r @ m
+    depth = (m @ contact) / np.maximum(den, 1e-6)
+    # rays nearly parallel to the plane (grazing) would blow up: cap at a few times the contact depth
+    return np.clip(depth, 0.5 * contact[2], 3.0 * contact[2])
+
+
+@dataclass(frozen=True)
+class GeometricParams:
+    """Knobs of the weight-free engine (defaults tuned on the synthetic clips at 512x288)."""
+
+    smoothness: float = 1.0  # WLS smoothness relative to a confidence-1 data pixel
+    sigma: float = 0.06  # colour difference (RGB in [0, 1]) at which affinity falls to exp(-1/2)
+    cut: float = 0.02  # affinity factor across person boundaries
+    min_confidence: float = 0.05  # D_pp pixels below this confidence are ignored
+    ring: float = 0.008  # width of the dropped ring around people, fraction of the long image side
+    person_weight: float = 4.0  # data weight of the person prior
+    sparse_weight: float = 0.5  # data weight of projected SfM points on pixels without D_pp
+    static_cep: float = 0.7  # median C_ep on a person above which they count as static ...
+    static_coverage: float = 0.5  # ... if this fraction of their pixels has D_pp
+    occluder_tolerance: float = 0.1  # environment below the feet this much closer than the floor = occluder
+    min_person_pixels: int = 30
+    floor_tilt_deg: float = 35.0
+    coarse: int = 4
+
+
+class GeometricEngine:
+    """Weight-free DepthEngine (see module docstring). Stateless between calls except its parameters.
+
+    floor_plane: a known world floor plane to use instead of fitting one (e.g. from a longer batch).
+    """
+
+    name = "geometric"
+
+    def __init__(
+        self,
+        params: GeometricParams | None = None,
+        floor_plane: Plane | None = None,
+        progress: Progress | None = None,
+    ) -> None:
+        self.params = params or GeometricParams()
+        self.floor_plane = floor_plane
+        self.progress = progress or Progress(quiet=True)
+        self.last_priors: list[list[PersonPrior]] = []
+        self.last_floor: Plane | None = None
+
+    # ---- floor
+    def fit_floor(self, frames: Sequence[FrameInputs], samples_per_frame: int = 2000, seed: int = 0) -> Plane | None:
+        """World floor plane from the confident lower-image D_pp of all frames plus their SfM points."""
+        rng = np.random.default_rng(seed)
+        pts, downs, centers = [], [], []
+        for f in frames:
+            cam = f.camera
+            c2w = cam.cam_to_world
+            downs.append(c2w[:3, 1])
+            centers.append(cam.center)
+            h, w = f.parallax_depth.shape
+            ok = (f.parallax_depth > 0) & (f.confidence >= 0.3) & ~f.human_mask
+            ok[: h // 3] = False  # the floor is in the lower part of a roughly upright view
+            ys, xs = np.nonzero(ok)
+            if len(ys):
+                pick = rng.choice(len(ys), size=min(samples_per_frame, len(ys)), replace=False)
+                ys, xs = ys[pick], xs[pick]
+                z = f.parallax_depth[ys, xs].astype(np.float64)
+                pc = _rays(cam.K, xs.astype(np.float64), ys.astype(np.float64)) * z[:, None]
+                pts.append(transform_points(c2w, pc))
+            if len(f.sparse_points):
+                pts.append(np.asarray(f.sparse_points, np.float64))
+        if not pts:
+            return None
+        up = -np.mean(downs, axis=0)
+        up /= max(np.linalg.norm(up), 1e-12)
+        return fit_floor_plane(
+            np.concatenate(pts), up, np.array(centers), max_tilt_deg=self.params.floor_tilt_deg, seed=seed
+        )
+
+    # ---- people
+    def _person_priors(
+        self, f: FrameInputs, floor: Plane | None, env_valid: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[PersonPrior]]:
+        """Prior log depth (H, W), its weight (H, W), instance labels (H, W), one PersonPrior per instance."""
+        p = self.params
+        h, w = f.human_mask.shape
+        n_lab, labels = cv2.connectedComponents(f.human_mask.astype(np.uint8), connectivity=8)
+        prior = np.zeros((h, w))
+        weight = np.zeros((h, w))
+        report: list[PersonPrior] = []
+        floor_c = floor.in_camera(f.camera) if floor is not None else None
+        K = f.camera.K
+        dpp = f.parallax_depth
+        human_dpp = _human_parallax(f)
+        # front-most first (lowest bottom row), so a person behind can use the one in front as a bound
+        objs = ndimage.find_objects(labels)
+        order = sorted(range(1, n_lab), key=lambda k: -objs[k - 1][0].stop)
+        anchored: dict[int, float] = {}
+        for k in order:
+            sl = objs[k - 1]
+            comp = labels[sl] == k
+            ys, xs = np.nonzero(comp)
+            ys, xs = ys + sl[0].start, xs + sl[1].start
+            if len(ys) < p.min_person_pixels:
+                report.append(PersonPrior(k, len(ys), "none", 0.0))
+                continue
+            # people who are in fact static: keep their parallax depth (data term, in predict_frame)
+            if f.epipolar_confidence is not None:
+                has = human_dpp[ys, xs] > 0
+                if has.mean() >= p.static_coverage and np.median(f.epipolar_confidence[ys, xs]) >= p.static_cep:
+                    report.append(PersonPrior(k, len(ys), "static", 0.0))
+                    continue
+            bottom = int(ys.max())
+            foot = ys >= bottom - 2
+            u_c = float(np.median(xs[foot]))
+            u_lo, u_hi = int(xs[foot].min()), int(xs[foot].max())
+            # what lies just below the feet?
+            r0, r1 = bottom + 1, min(h, bottom + 1 + max(4, h // 30))
+            c0, c1 = max(0, u_lo - 2), min(w, u_hi + 3)
+            below_lab = labels[r0:r1, c0:c1]
+            below_env = env_valid[r0:r1, c0:c1]
+            z_below = float(np.median(dpp[r0:r1, c0:c1][below_env])) if below_env.any() else np.nan
+            kind, z_anchor = "none", np.nan
+            if bottom >= h - 2:
+                kind = "border"
+            elif below_lab.size and np.mean((below_lab != 0) & (below_lab != k)) > 0.3:
+                kind = "occluded_person"
+            if floor_c is not None and kind == "none":
+                z_floor = float(_ray_plane_depth(_rays(K, np.array([u_c]), np.array([bottom + 0.5])), floor_c)[0])
+                if np.isfinite(z_floor):
+                    if np.isfinite(z_below):
+                        # the floor seen just below: compare like with like (same pixels)
+                        vb, ub = np.nonzero(below_env)
+                        zf_b = _ray_plane_depth(_rays(K, (ub + c0).astype(float), (vb + r0).astype(float)), floor_c)
+                        zf_b = float(np.nanmedian(zf_b)) if np.isfinite(zf_b).any() else np.nan
+                        if np.isfinite(zf_b) and z_below < (1 - p.occluder_tolerance) * zf_b:
+                            kind, z_anchor = "occluded_object", z_below
+                    if kind == "none":
+                        kind, z_anchor = "contact", z_floor
+            if kind == "border" and floor_c is not None:
+                # feet below the frame: the floor at the bottom row is an upper bound on the contact depth
+                z_anchor = float(_ray_plane_depth(_rays(K, np.array([u_c]), np.array([h - 0.5])), floor_c)[0])
+            if kind == "occluded_person":
+                front = [anchored[j] for j in np.unique(below_lab) if j != 0 and j != k and j in anchored]
+                z_anchor = max(front) if front else z_below
+            if kind == "occluded_object" and not np.isfinite(z_anchor):
+                z_anchor = z_below
+            if not np.isfinite(z_anchor) or z_anchor <= 0:
+                # last resort: nearest confident environment depth around the person's bottom
+                mask_k = labels == k
+                ring = cv2.dilate(mask_k.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool) & ~mask_k
+                sel = ring & env_valid
+                sel[: max(0, bottom - (bottom - sl[0].start) // 3)] = False
+                if sel.any():
+                    kind, z_anchor = "nearest_env", float(np.median(dpp[sel]))
+                else:
+                    report.append(PersonPrior(k, len(ys), "none", 0.0))
+                    continue
+            if floor_c is not None:
+                contact = _rays(K, np.array([u_c]), np.array([bottom + 0.5]))[0] * z_anchor
+                z = _upright_plane_depth(K, contact, floor_c, xs.astype(float), ys.astype(float))
+            else:  # no floor: a fronto-parallel plane at the anchor depth
+                z = np.full(len(ys), z_anchor)
+            prior[ys, xs] = np.log(z)
+            weight[ys, xs] = p.person_weight
+            anchored[k] = float(z_anchor)
+            report.append(PersonPrior(k, len(ys), kind, float(z_anchor)))
+        return prior, weight, labels, sorted(report, key=lambda r: r.label)
+
+    # ---- one frame
+    def predict_frame(self, f: FrameInputs, floor: Plane | None) -> tuple[np.ndarray, list[PersonPrior]]:
+        """(H, W) float32 depth for one frame and the per-person decisions."""
+        p = self.params
+        h, w = f.parallax_depth.shape
+        dpp = f.parallax_depth.astype(np.float64)
+        conf = np.clip(np.nan_to_num(f.confidence.astype(np.float64)), 0, 1)
+        has = np.isfinite(dpp) & (dpp > 0)
+        human = f.human_mask.astype(bool)
+        ring_px = max(1, int(round(p.ring * max(h, w))))
+        near_people = cv2.dilate(human.astype(np.uint8), np.ones((2 * ring_px + 1,) * 2, np.uint8)).astype(bool)
+        env_valid = has & ~near_people & (conf >= p.min_confidence)
+
+        prior, prior_w, labels, report = self._person_priors(f, floor, env_valid)
+        static = np.zeros((h, w), bool)
+        for r in report:
+            if r.kind == "static":
+                static |= labels == r.label
+        human_dpp = _human_parallax(f)
+        static &= human_dpp > 0
+        dpp = np.where(static, human_dpp, dpp)
+        has |= static
+        data_ok = env_valid | static
+        conf = np.where(static, np.maximum(conf, 0.5), conf)
+        y = np.where(data_ok, np.log(np.where(has, dpp, 1.0)), 0.0)
+        wts = np.where(data_ok, np.maximum(conf, p.min_confidence), 0.0)
+        use_prior = prior_w > 0
+        y = np.where(use_prior, prior, y)
+        wts = np.where(use_prior, prior_w, wts)
+
+        if len(f.sparse_points):
+            pc = transform_points(f.camera.world_to_cam, np.asarray(f.sparse_points, np.float64))
+            front = pc[:, 2] > 1e-9
+            pc = pc[front]
+            uv = pc[:, :2] / pc[:, 2:3] * np.diag(f.camera.K)[:2] + f.camera.K[:2, 2]
+            ui, vi = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
+            inside = (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
+            ui, vi, zs = ui[inside], vi[inside], pc[inside, 2]
+            free = (wts[vi, ui] == 0) & ~near_people[vi, ui]
+            y[vi[free], ui[free]] = np.log(zs[free])
+            wts[vi[free], ui[free]] = p.sparse_weight
+
+        if not (wts > 0).any():
+            return np.full((h, w), fallback_depth(f), np.float32), report
+        # people are their own regions for the smoothness term; the environment is label 0
+        x = wls_complete(y, wts, f.image, labels, smoothness=p.smoothness, sigma=p.sigma, cut=p.cut, coarse=p.coarse)
+        depth = np.exp(np.clip(x, -30, 30)).astype(np.float32)
+        return np.maximum(depth, np.finfo(np.float32).tiny), report
+
+    def predict(self, frames: Sequence[FrameInputs]) -> list[np.ndarray]:
+        """Depth (H, W) float32 > 0 for each frame; the floor plane is fitted once over the whole batch."""
+        floor = self.floor_plane if self.floor_plane is not None else self.fit_floor(frames)
+        self.last_floor = floor
+        self.last_priors = []
+        out = []
+        with self.progress.stage("depth (geometric)", total=len(frames)) as tick:
+            for f in frames:
+                d, rep = self.predict_frame(f, floor)
+                out.append(d)
+                self.last_priors.append(rep)
+                tick.advance()
+        return out

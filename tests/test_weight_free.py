@@ -1,0 +1,219 @@
+"""GeometricEngine and its parts on analytic ray-cast rooms (exact depth), and on the synthetic clip."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mcfx.engines.base import FrameInputs
+from mcfx.engines.baselines import InpaintEngine, NearestFillEngine, inpaint_log_depth, nearest_valid_fill
+from mcfx.engines.weight_free import GeometricEngine, Plane, fit_floor_plane, wls_complete
+from mcfx.geometry import Camera
+from mcfx.metrics import clip_metrics, depth_metrics
+
+FLOOR_Y = 1.5  # world y is down (like the camera); the floor is y = 1.5, the camera height 1.5
+
+
+def _camera(h: int, w: int, pitch_deg: float = 12.0, x: float = 0.0) -> Camera:
+    f = 0.9 * w
+    K = np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1.0]])
+    a = np.deg2rad(pitch_deg)  # look down: rotate about x
+    R_c2w = np.array([[1, 0, 0], [0, np.cos(a), np.sin(a)], [0, -np.sin(a), np.cos(a)]])
+    c2w = np.eye(4)
+    c2w[:3, :3] = R_c2w
+    c2w[:3, 3] = [x, 0.0, 0.0]
+    return Camera(K, np.linalg.inv(c2w))
+
+
+def _box_hit(o, d, lo, hi):
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1 = (lo - o) / d
+        t2 = (hi - o) / d
+    tmin = np.nanmax(np.minimum(t1, t2), axis=-1)
+    tmax = np.nanmin(np.maximum(t1, t2), axis=-1)
+    return np.where((tmax >= tmin) & (tmin > 0), tmin, np.inf)
+
+
+def _render(cam: Camera, people: list[tuple[float, float, float]], box=True):
+    """Ray-cast a room: floor, back/side walls, a box, and upright people (x, z, top_y) 0.4 wide, 0.25 deep.
+
+    Returns rgb (H, W, 3) uint8, depth (H, W), person_ids (H, W) uint8.
+    """
+    K = cam.K
+    h, w = int(round(K[1, 2] * 2 + 1)), int(round(K[0, 2] * 2 + 1))
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    r_cam = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+    c2w = cam.cam_to_world
+    d = r_cam @ c2w[:3, :3].T  # world direction; t along it = camera z
+    o = c2w[:3, 3]
+    hits = []
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for axis, val in ((1, FLOOR_Y), (2, 8.0), (0, -3.0), (0, 3.0), (1, -1.5)):  # floor, back, walls, ceiling
+            t = (val - o[axis]) / d[..., axis]
+            hits.append(np.where(t > 0, t, np.inf))
+    box_t = _box_hit(o, d, np.array([0.6, 0.9, 3.0]), np.array([1.6, FLOOR_Y, 4.0]))
+    hits.append(box_t if box else np.full_like(box_t, np.inf))
+    for x, z, top in people:
+        hits.append(_box_hit(o, d, np.array([x - 0.2, top, z]), np.array([x + 0.2, FLOOR_Y, z + 0.25])))
+    hits = np.stack(hits)
+    sid = np.argmin(hits, axis=0)
+    t = np.min(hits, axis=0)
+    p = o + d * t[..., None]
+    palette = np.array(
+        [[150, 120, 90], [200, 200, 190], [120, 160, 200], [190, 150, 160], [230, 230, 230], [60, 140, 70]]
+        + [[200, 60, 50], [60, 60, 200], [220, 180, 40]],
+        float,
+    )
+    tex = 0.85 + 0.15 * np.sin(7 * p[..., 0]) * np.sin(7 * p[..., 2] + 3 * p[..., 1])
+    rgb = np.clip(palette[sid] * tex[..., None], 0, 255).astype(np.uint8)
+    ids = np.where(sid >= 6, sid - 5, 0).astype(np.uint8)
+    return rgb, t.astype(np.float32), ids
+
+
+def _frame(cam, people, seed=0, box=True, static_people=(), holes=0.04):
+    """FrameInputs with a realistic D_pp: GT x noise, holes near depth edges and at random, people zeroed."""
+    rng = np.random.default_rng(seed)
+    rgb, depth, ids = _render(cam, people, box)
+    human = ids > 0
+    log_d = np.log(depth)
+    edge = np.zeros(depth.shape, bool)
+    jump = np.abs(np.diff(log_d, axis=1)) > 0.05
+    edge[:, 1:] |= jump
+    edge[:, :-1] |= jump
+    jump = np.abs(np.diff(log_d, axis=0)) > 0.05
+    edge[1:] |= jump
+    edge[:-1] |= jump
+    from scipy import ndimage
+
+    edge = ndimage.binary_dilation(edge, iterations=2)
+    blobs = ndimage.gaussian_filter(rng.normal(size=depth.shape), 4) > np.quantile(
+        ndimage.gaussian_filter(rng.normal(size=depth.shape), 4), 1 - holes
+    )
+    noisy = depth * np.exp(rng.normal(0, 0.01, depth.shape))
+    valid = ~edge & ~blobs
+    env_valid = valid & ~human
+    dpp = np.where(env_valid, noisy, 0).astype(np.float32)
+    conf = np.where(env_valid, 0.9, 0).astype(np.float32)
+    cep = np.where(human, 0.1, 1.0).astype(np.float32)
+    hum_dpp = np.zeros_like(dpp)
+    for k in static_people:
+        on = ids == k
+        cep[on] = 1.0
+        hum_dpp[on & valid] = noisy[on & valid]
+    f = FrameInputs(
+        image=rgb, parallax_depth=dpp, confidence=conf, human_mask=human,
+        keypoints_img=np.zeros(depth.shape, np.int32), camera=cam, epipolar_confidence=cep,
+        human_parallax_depth=hum_dpp,
+    )
+    return f, depth, ids
+
+
+def test_fit_floor_plane_recovers_plane_among_walls():
+    rng = np.random.default_rng(0)
+    floor = np.c_[rng.uniform(-3, 3, 600), np.full(600, FLOOR_Y), rng.uniform(1, 8, 600)]
+    wall = np.c_[rng.uniform(-3, 3, 500), rng.uniform(-1.5, 1.5, 500), np.full(500, 8.0)]
+    table = np.c_[rng.uniform(0, 1, 150), np.full(150, 0.9), rng.uniform(3, 4, 150)]
+    pts = np.concatenate([floor, wall, table]) + rng.normal(0, 0.01, (1250, 3))
+    plane = fit_floor_plane(pts, up_world=np.array([0, -1.0, 0]), camera_centers=np.zeros((1, 3)))
+    assert plane is not None
+    assert np.degrees(np.arccos(abs(plane.normal @ [0, -1, 0]))) < 1.0
+    assert plane.distance(np.zeros(3)) == pytest.approx(FLOOR_Y, rel=0.01)  # camera height
+    # only a wall: no floor
+    assert fit_floor_plane(wall, np.array([0, -1.0, 0]), np.zeros((1, 3))) is None
+
+
+def test_wls_fills_hole_respecting_colour_edge():
+    h, w = 40, 64
+    img = np.zeros((h, w, 3), np.uint8)
+    img[:, 32:] = 200
+    truth = np.where(np.arange(w)[None, :] < 32, np.log(2.0), np.log(5.0)) * np.ones((h, 1))
+    wts = np.ones((h, w))
+    wts[10:30, 20:44] = 0  # hole straddling the edge
+    x = wls_complete(truth, wts, img, np.zeros((h, w), int), coarse=2)
+    err = np.abs(x - truth)[10:30, 20:44]
+    assert err.max() < 0.05
+    # nearest fill of the same hole is wrong near the edge for some pixels? it is exact here; inpaint blurs it
+    inp = np.log(inpaint_log_depth(np.exp(truth), wts > 0))
+    assert np.abs(inp - truth)[10:30, 20:44].max() > 0.2
+
+
+def test_baselines_fill_every_pixel_positive():
+    d = np.array([[0, 2.0, 0, 0], [0, 0, 0, 3.0]], np.float32)
+    nf = nearest_valid_fill(d, d > 0)
+    assert nf[0, 0] == 2.0 and nf[1, 0] == 2.0 and nf[0, 3] == 3.0 and nf[1, 2] == 3.0
+    f, _, _ = _frame(_camera(72, 128), [(-1.0, 4.5, -0.2)])
+    for eng in (NearestFillEngine(), InpaintEngine()):
+        out = eng.predict([f])[0]
+        assert out.shape == (72, 128) and np.all(out > 0) and np.all(np.isfinite(out))
+
+
+def test_standing_person_beats_baselines_on_hum_and_inter():
+    cam = _camera(144, 256)
+    frames, gts, masks = [], [], []
+    for s, (x, z) in enumerate([(-1.0, 4.5), (-0.5, 3.5), (0.3, 5.5)]):
+        f, gt, ids = _frame(cam, [(x, z, -0.2)], seed=s)
+        frames.append(f)
+        gts.append(gt)
+        masks.append(ids > 0)
+    eng = GeometricEngine()
+    ours = eng.predict(frames)
+    assert all(o.dtype == np.float32 and np.all(o > 0) for o in ours)
+    assert eng.last_floor is not None and abs(eng.last_floor.distance(np.zeros(3)) - FLOOR_Y) < 0.05
+    assert [p.kind for rep in eng.last_priors for p in rep] == ["contact"] * 3
+    m = clip_metrics(ours, gts, masks)
+    near = clip_metrics(NearestFillEngine().predict(frames), gts, masks)
+    inp = clip_metrics(InpaintEngine().predict(frames), gts, masks)
+    # measured: ours si-hum ~0.05, baselines ~0.25-0.3
+    assert m.si_hum < 0.5 * min(near.si_hum, inp.si_hum)
+    assert m.si_inter < 0.5 * min(near.si_inter, inp.si_inter)
+    assert m.si_env <= 1.1 * min(near.si_env, inp.si_env)
+    # the person's depth itself is close to the truth (the person prior is metric, not only relative)
+    for o, g, hm in zip(ours, gts, masks):
+        assert np.median(np.abs(np.log(o[hm] / g[hm]))) < 0.05
+
+
+def test_hidden_contacts_fall_back():
+    cam = _camera(144, 256)
+    # behind the box (box spans x 0.6..1.6, z 3..4, top y 0.9): the feet are hidden by furniture
+    f, gt, ids = _frame(cam, [(1.1, 5.0, -0.2)])
+    eng = GeometricEngine()
+    out = eng.predict([f])[0]
+    (prior,) = eng.last_priors[0]
+    assert prior.kind == "occluded_object"
+    hm = ids > 0
+    # the box is a lower bound: never in front of it, and within 30% of the truth
+    ratio = np.median(out[hm] / gt[hm])
+    assert 0.7 < ratio < 1.05
+    # a person so close that the feet are below the image: "border", upper-bounded by the floor at the bottom row
+    f2, gt2, ids2 = _frame(cam, [(0.0, 2.2, -0.2)], box=False)
+    eng.predict([f2])
+    assert eng.last_priors[0][0].kind == "border"
+
+
+def test_static_person_keeps_parallax_depth():
+    cam = _camera(144, 256)
+    f, gt, ids = _frame(cam, [(-1.0, 4.5, -0.2), (0.2, 5.5, -0.2)], static_people=(2,))
+    eng = GeometricEngine()
+    out = eng.predict([f])[0]
+    kinds = {p.label: p.kind for p in eng.last_priors[0]}
+    assert sorted(kinds.values()) == ["contact", "static"]
+    on = ids == 2
+    assert np.median(np.abs(np.log(out[on] / gt[on]))) < 0.02
+
+
+def test_no_floor_no_parallax_still_positive():
+    cam = _camera(72, 128)
+    f, gt, ids = _frame(cam, [(-1.0, 4.5, -0.2)])
+    empty = FrameInputs(
+        image=f.image, parallax_depth=np.zeros_like(f.parallax_depth), confidence=np.zeros_like(f.confidence),
+        human_mask=f.human_mask, keypoints_img=f.keypoints_img, camera=cam,
+    )
+    out = GeometricEngine().predict([empty])[0]
+    assert np.all(out > 0) and np.all(np.isfinite(out))
+    # a frame with a known floor plane passed in (no fit): person still gets the contact depth
+    floor = Plane(np.array([0, -1.0, 0]), FLOOR_Y)
+    eng = GeometricEngine(floor_plane=floor)
+    out = eng.predict([f])[0]
+    assert eng.last_priors[0][0].kind == "contact"
+    hm = ids > 0
+    assert np.median(np.abs(np.log(out[hm] / gt[hm]))) < 0.05
