@@ -1,0 +1,146 @@
+"""Combine people sources into the final per-frame masks and keypoints.
+
+Rules (why in brackets):
+- User mattes, when given, are the masks [an editor's roto is better than any detector]; joints come from the
+  learned source's person that overlaps each matte region most.
+- Otherwise the learned sources' instances are tracked and their short gaps filled.
+- Motion regions count only where they do not overlap a learned person and form a steady track
+  (`motion_min_track` sightings, seen in most frames of their span) [flow failures flicker; people persist].
+- The union of all kept people is dilated by `dilate_px` [the paper's failures are missed borders].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Sequence
+
+import cv2
+import numpy as np
+
+from mcfx.flow import DISFlow, FlowBackend
+from mcfx.people.base import PeopleContext, PeopleResult, Person, SourceResult
+from mcfx.people.tracking import FlowFn, TrackingParams, assign_tracks, fill_gaps
+from mcfx.progress import Progress
+
+MATTE_SOURCES = ("mattes",)
+MOTION_SOURCES = ("motion",)
+
+
+@dataclass(frozen=True)
+class CombineParams:
+    """dilate_px: radius of the final dilation (0 = none).
+    tracking: association and gap filling of learned people.
+    motion_min_track / motion_min_coverage: how steady a motion-only track must be.
+    motion_max_overlap: motion regions overlapping learned people by more than this fraction are dropped.
+    """
+
+    dilate_px: int = 2
+    tracking: TrackingParams = field(default_factory=TrackingParams)
+    motion_min_track: int = 5
+    motion_min_coverage: float = 0.7
+    motion_max_overlap: float = 0.2
+
+
+def flow_cache(frames: Sequence[np.ndarray], backend: FlowBackend) -> FlowFn:
+    """flow(a, b) over `frames`, computed on first use and remembered (gap filling reuses pairs)."""
+    cache: dict[tuple[int, int], np.ndarray] = {}
+
+    def flow(a: int, b: int) -> np.ndarray:
+        if (a, b) not in cache:
+            cache[(a, b)] = backend.flow(frames[a], frames[b])
+        return cache[(a, b)]
+
+    return flow
+
+
+def dilate(mask: np.ndarray, radius: int) -> np.ndarray:
+    """(H, W) bool grown by a disk of `radius` px."""
+    if radius <= 0:
+        return mask.copy()
+    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+    return cv2.dilate(mask.astype(np.uint8), disk) > 0
+
+
+def _attach_joints(targets: Sequence[Person], donors: Sequence[Person]) -> list[Person]:
+    """Give each target (e.g. a matte region) the joints of the donor person overlapping it most."""
+    out = []
+    for p in targets:
+        best, best_overlap = None, 0
+        for d in donors:
+            if d.has_joints:
+                overlap = np.count_nonzero(p.mask & d.mask)
+                if overlap > best_overlap:
+                    best, best_overlap = d, overlap
+        out.append(replace(p, joints=best.joints, joint_conf=best.joint_conf) if best is not None else p)
+    return out
+
+
+def combine(results: Sequence[SourceResult], frames: Sequence[np.ndarray], params: CombineParams = CombineParams(),
+            flow_backend: FlowBackend | None = None) -> PeopleResult:
+    """Merge source results (same clip, same size) into a PeopleResult.
+
+    frames: the N RGB frames (H, W, 3) uint8, used for flow when gaps are filled.
+    flow_backend: defaults to DISFlow("fast").
+    """
+    if not results:
+        raise ValueError("combine needs at least one source result")
+    n = len(frames)
+    h, w = results[0].height, results[0].width
+    for r in results:
+        if len(r.people) != n or (r.height, r.width) != (h, w):
+            raise ValueError(f"source {r.name} has {len(r.people)} frames of {r.width}x{r.height}, "
+                             f"expected {n} of {w}x{h}")
+    flow = flow_cache(frames, flow_backend or DISFlow("fast"))
+    mattes = [r for r in results if r.name in MATTE_SOURCES]
+    motion = [r for r in results if r.name in MOTION_SOURCES]
+    learned = [r for r in results if r.name not in MATTE_SOURCES + MOTION_SOURCES]
+
+    learned_people = [[p for r in learned for p in r.people[t]] for t in range(n)]
+    if mattes:
+        people = [_attach_joints([p for r in mattes for p in r.people[t]], learned_people[t]) for t in range(n)]
+        # Mattes are trusted as given: identities only, no filling or dropping.
+        tracked = assign_tracks(people, replace(params.tracking, max_gap=0))
+    else:
+        tracked = fill_gaps(assign_tracks(learned_people, params.tracking), flow, params.tracking)
+        if motion:
+            extra = []
+            for t in range(n):
+                covered = np.zeros((h, w), bool)
+                for p in tracked[t]:
+                    covered |= p.mask
+                covered = dilate(covered, 4)
+                extra.append([p for r in motion for p in r.people[t]
+                              if np.count_nonzero(p.mask & covered) <= params.motion_max_overlap * np.count_nonzero(p.mask)])
+            motion_params = replace(params.tracking, min_track_len=params.motion_min_track,
+                                    min_coverage=params.motion_min_coverage)
+            moving = fill_gaps(assign_tracks(extra, motion_params), flow, motion_params)
+            offset = 1 + max((p.track_id for f in tracked for p in f), default=-1)
+            tracked = [list(a) + [replace(p, track_id=p.track_id + offset) for p in b] for a, b in zip(tracked, moving)]
+
+    masks = np.zeros((n, h, w), bool)
+    for t in range(n):
+        for p in tracked[t]:
+            masks[t] |= p.mask
+        masks[t] = dilate(masks[t], params.dilate_px)
+    return PeopleResult(masks=masks, people=tuple(tuple(f) for f in tracked), sources=tuple(r.name for r in results))
+
+
+def run_people(frames: Sequence[np.ndarray], sources: Sequence, context: PeopleContext | None = None,
+               params: CombineParams = CombineParams(), progress: Progress | None = None,
+               flow_backend: FlowBackend | None = None) -> PeopleResult:
+    """The people stage: run each source (a `MaskSource`) on the clip and combine them.
+
+    frames: N RGB frames (H, W, 3) uint8 at working resolution.
+    context: other stages' arrays (C_ep maps for the motion source); fps.
+    """
+    progress = progress or Progress(quiet=True)
+    context = context or PeopleContext()
+    results = []
+    for source in sources:
+        with progress.stage(f"people:{source.name}", total=1) as tick:
+            results.append(source.detect(frames, context))
+            tick.advance()
+    with progress.stage("people:combine", total=1) as tick:
+        out = combine(results, frames, params, flow_backend)
+        tick.advance()
+    return out

@@ -1,0 +1,153 @@
+"""Learned, fully offline people source: MediaPipe BlazePose (multi-person) with per-person segmentation.
+
+Uses only the model files inside the `mediapipe==0.10.21` wheel (Apache-2.0): `pose_detection.tflite` and
+`pose_landmark_full.tflite` are bundled in memory into a Tasks `PoseLandmarker` (which, unlike the legacy Pose
+solution, tracks several people and returns one segmentation mask per person). Nothing is downloaded.
+The wheel's .tflite files carry no input-normalisation metadata, which Tasks requires, so it is added here
+(the values are BlazePose's: detector input in [-1, 1], landmark model input in [0, 1]).
+
+mediapipe is optional. Install it with (it declares numpy<2 but works with numpy 2):
+
+    pip install --no-deps mediapipe==0.10.21
+    pip install absl-py attrs flatbuffers 'protobuf>=4.25.3,<5' matplotlib
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import io
+import os
+import zipfile
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from mcfx.errors import McfxError
+from mcfx.people.base import PeopleContext, Person, SourceResult
+from mcfx.people.keypoints import from_blazepose
+
+INSTALL_HINT = ("pip install --no-deps mediapipe==0.10.21 && "
+                "pip install absl-py attrs flatbuffers 'protobuf>=4.25.3,<5' matplotlib")
+
+
+def learned_available() -> bool:
+    """True when the optional mediapipe package is importable."""
+    return importlib.util.find_spec("mediapipe") is not None
+
+
+def _import_mediapipe():
+    if not learned_available():
+        raise McfxError("the learned people source needs the optional package mediapipe, which is not installed",
+                        f"install it with: {INSTALL_HINT}; or pass --mattes, or use --sources motion")
+    os.environ.setdefault("GLOG_minloglevel", "2")  # silence the C++ INFO lines
+    import mediapipe
+
+    return mediapipe
+
+
+def _with_image_metadata(model: bytes, mean: float, std: float) -> bytes:
+    from mediapipe.tasks.python.metadata.metadata_writers import metadata_writer, writer_utils
+
+    writer = metadata_writer.MetadataWriter.create(bytearray(model))
+    writer.add_general_info("mcfx", "BlazePose from the mediapipe wheel").add_image_input([mean], [std])
+    for _ in writer_utils.get_output_tensor_types(bytearray(model)):
+        writer.add_feature_output()
+    return bytes(writer.populate()[0])
+
+
+@lru_cache(maxsize=1)
+def pose_bundle() -> bytes:
+    """The PoseLandmarker .task bundle (a zip) built in memory from the wheel's own model files."""
+    mp = _import_mediapipe()
+    modules = Path(mp.__file__).parent / "modules"
+    detector = modules / "pose_detection" / "pose_detection.tflite"
+    landmarks = modules / "pose_landmark" / "pose_landmark_full.tflite"
+    for path in (detector, landmarks):
+        if not path.is_file():
+            raise McfxError(f"the installed mediapipe has no {path.name} (only 0.10.21 ships its models)",
+                            f"reinstall: {INSTALL_HINT}")
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        z.writestr("pose_detector.tflite", _with_image_metadata(detector.read_bytes(), 127.5, 127.5))
+        z.writestr("pose_landmarks_detector.tflite", _with_image_metadata(landmarks.read_bytes(), 0.0, 255.0))
+    return buf.getvalue()
+
+
+@dataclass(frozen=True)
+class MediapipeSource:
+    """BlazePose people: instance masks from the landmark model's segmentation, plus 18 joints.
+
+    max_people: how many people the landmarker tracks at once.
+    mask_threshold: segmentation probability above which a pixel is a person.
+    min_detection: detector / presence / tracking confidence thresholds (low: recall matters more here;
+        tracking and the combination remove one-frame false positives).
+    """
+
+    max_people: int = 4
+    mask_threshold: float = 0.5
+    min_detection: float = 0.3
+    name: str = "learned"
+
+    def detect(self, frames: Sequence[np.ndarray], context: PeopleContext) -> SourceResult:
+        mp = _import_mediapipe()
+        from mediapipe.tasks.python import BaseOptions, vision
+
+        if len(frames) == 0:
+            raise ValueError("no frames")
+        h, w = frames[0].shape[:2]
+        options = vision.PoseLandmarkerOptions(
+            base_options=BaseOptions(model_asset_buffer=pose_bundle()),
+            running_mode=vision.RunningMode.VIDEO,
+            num_poses=self.max_people,
+            output_segmentation_masks=True,
+            min_pose_detection_confidence=self.min_detection,
+            min_pose_presence_confidence=self.min_detection,
+            min_tracking_confidence=self.min_detection,
+        )
+        people: list[tuple[Person, ...]] = []
+        step_ms = 1000.0 / max(context.fps, 1e-3)
+        with vision.PoseLandmarker.create_from_options(options) as landmarker:
+            for i, rgb in enumerate(frames):
+                image = mp.Image(image_format=mp.ImageFormat.SRGB, data=np.ascontiguousarray(rgb[..., :3]))
+                result = landmarker.detect_for_video(image, int(round(i * step_ms)))
+                masks = result.segmentation_masks or []
+                found = []
+                for k, marks in enumerate(result.pose_landmarks):
+                    pts = np.array([[m.x * w, m.y * h] for m in marks], np.float32)
+                    vis = np.array([m.visibility if m.visibility is not None else 0.0 for m in marks], np.float32)
+                    presence = np.array([m.presence or 0.0 for m in marks], np.float32)
+                    joints, conf = from_blazepose(pts, vis)
+                    mask = (masks[k].numpy_view() > self.mask_threshold) if k < len(masks) else np.zeros((h, w), bool)
+                    found.append(Person(mask=np.ascontiguousarray(mask.reshape(h, w)), joints=joints,
+                                        joint_conf=conf, score=float(presence.mean()), source=self.name))
+                people.append(tuple(found))
+        return SourceResult(self.name, tuple(people), h, w)
+
+
+@dataclass(frozen=True)
+class SelfieSource:
+    """MediaPipe selfie segmentation: one matte for all people (no instances, no joints).
+
+    Made for near, upper-body subjects; weaker than `MediapipeSource` on full-body people, but it does not
+    depend on a pose being found. landscape: use the 144x256 landscape model (else the 256x256 general one).
+    """
+
+    threshold: float = 0.5
+    landscape: bool = True
+    name: str = "selfie"
+
+    def detect(self, frames: Sequence[np.ndarray], context: PeopleContext) -> SourceResult:
+        mp = _import_mediapipe()
+        import cv2
+
+        h, w = frames[0].shape[:2]
+        people = []
+        with mp.solutions.selfie_segmentation.SelfieSegmentation(model_selection=int(self.landscape)) as seg:
+            for rgb in frames:
+                matte = seg.process(np.ascontiguousarray(rgb[..., :3])).segmentation_mask > self.threshold
+                n, comp = cv2.connectedComponents(matte.astype(np.uint8), connectivity=8)
+                people.append(tuple(Person(mask=comp == c, source=self.name) for c in range(1, n)))
+        return SourceResult(self.name, tuple(people), h, w)

@@ -1,0 +1,151 @@
+"""Motion source: people found as person-sized regions that violate the epipolar constraint.
+
+A static scene point seen by a moving camera flows along its epipolar line; a moving person does not. The
+parallax stage measures this as C_ep = max(0, 1 - (d_ep / e_t)^2), e_t = 2 px (official spec 3.2), where d_ep
+is the distance of the flowed point to its epipolar line. Connected regions of low C_ep that are the size and
+shape of a person are returned as people. This catches moving people a detector misses; it cannot see people
+who stand still (they obey the constraint), and it has no meaning without camera translation.
+
+Inputs are plain arrays: per-frame C_ep maps (H, W) float32 in [0, 1], NaN where unknown.
+`epipolar_confidence_from_flow` computes C_ep from a flow field and a fundamental matrix; `fit_fundamental` estimates F
+from the flow alone (RANSAC), for clips without a camera solve (benchmarks, previews).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import cv2
+import numpy as np
+
+from mcfx.errors import McfxError
+from mcfx.people.base import PeopleContext, Person, SourceResult
+
+EPIPOLAR_T = 2.0  # e_t of the official code, px
+
+
+def epipolar_confidence_from_flow(flow: np.ndarray, F: np.ndarray, e_t: float = EPIPOLAR_T) -> np.ndarray:
+    """C_ep (H, W) float32 of a flow field (H, W, 2) ref -> src under F (3, 3) with x_src^T F x_ref = 0."""
+    h, w = flow.shape[:2]
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    p1 = np.stack([u, v, np.ones_like(u)], axis=-1)
+    lines = p1 @ np.asarray(F, np.float64).T  # l2 = F p1 per pixel
+    p2 = p1.copy()
+    p2[..., 0] += flow[..., 0]
+    p2[..., 1] += flow[..., 1]
+    d = np.abs(np.sum(p2 * lines, axis=-1)) / (np.hypot(lines[..., 0], lines[..., 1]) + 1e-8)
+    return np.maximum(0.0, 1.0 - (d / e_t) ** 2).astype(np.float32)
+
+
+def fit_fundamental(flow: np.ndarray, step: int = 8, threshold: float = 1.0, seed: int = 0) -> np.ndarray | None:
+    """F (3, 3) of the dominant (background) motion in a flow field (H, W, 2), by RANSAC on a pixel grid.
+
+    Returns None when the fit fails or the motion has too little parallax to define F (almost every point
+    also fits one homography, i.e. a static or purely rotating camera).
+    """
+    h, w = flow.shape[:2]
+    v, u = np.mgrid[step // 2:h:step, step // 2:w:step]
+    p1 = np.stack([u.ravel(), v.ravel()], axis=-1).astype(np.float64)
+    p2 = p1 + flow[v.ravel(), u.ravel()].astype(np.float64)
+    inside = (p2[:, 0] >= 0) & (p2[:, 0] < w) & (p2[:, 1] >= 0) & (p2[:, 1] < h)
+    p1, p2 = p1[inside], p2[inside]
+    if len(p1) < 50:
+        return None
+    cv2.setRNGSeed(seed)
+    Hm, h_in = cv2.findHomography(p1, p2, cv2.RANSAC, threshold)
+    F, f_in = cv2.findFundamentalMat(p1, p2, cv2.FM_RANSAC, threshold, 0.999)
+    if F is None or F.shape != (3, 3):
+        return None
+    # A homography that explains (nearly) as many points as F leaves F undetermined (no parallax).
+    if Hm is not None and h_in.sum() >= 0.95 * f_in.sum():
+        return None
+    return F
+
+
+def homography_confidence(flow: np.ndarray, step: int = 8, threshold: float = 1.0, e_t: float = EPIPOLAR_T,
+                          seed: int = 0) -> np.ndarray | None:
+    """The no-parallax analogue of C_ep: max(0, 1 - (d_H / e_t)^2), d_H = |p + flow - H p| for the dominant
+    homography H of the flow (static or rotating camera, or a planar scene). (H, W) float32, or None."""
+    h, w = flow.shape[:2]
+    v, u = np.mgrid[step // 2:h:step, step // 2:w:step]
+    p1 = np.stack([u.ravel(), v.ravel()], axis=-1).astype(np.float64)
+    p2 = p1 + flow[v.ravel(), u.ravel()].astype(np.float64)
+    cv2.setRNGSeed(seed)
+    Hm, _ = cv2.findHomography(p1, p2, cv2.RANSAC, threshold)
+    if Hm is None:
+        return None
+    vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
+    q = np.stack([uu, vv, np.ones_like(uu)], axis=-1) @ Hm.T
+    pred = q[..., :2] / q[..., 2:3]
+    d = np.hypot(uu + flow[..., 0] - pred[..., 0], vv + flow[..., 1] - pred[..., 1])
+    return np.maximum(0.0, 1.0 - (d / e_t) ** 2).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class MotionSource:
+    """Person-sized connected regions of low epipolar confidence.
+
+    threshold: C_ep below this is a violation (0.5 <=> d_ep > 1.4 px).
+    min_area, max_area: region area limits as fractions of the frame.
+    min_fill: region area / bounding-box area (rejects thin flow-failure streaks along edges).
+    max_border_span: regions lying along an image border for more than this fraction of its length are
+        dropped (the strip that leaves the view as the camera pans has no flow and so no C_ep).
+    smooth_px: radius of the open/close that removes speckle and fills holes.
+    """
+
+    threshold: float = 0.5
+    min_area: float = 0.004
+    max_area: float = 0.5
+    min_fill: float = 0.25
+    max_border_span: float = 0.8
+    smooth_px: int = 3
+    name: str = "motion"
+
+    def detect(self, frames: Sequence[np.ndarray], context: PeopleContext) -> SourceResult:
+        maps = context.epipolar_confidence
+        if maps is None:
+            raise McfxError("the motion people source needs epipolar confidence maps",
+                            "run the parallax stage first, or leave the motion source out")
+        if len(maps) != len(frames):
+            raise ValueError(f"{len(maps)} C_ep maps for {len(frames)} frames")
+        h, w = frames[0].shape[:2]
+        people = []
+        for c_ep in maps:
+            regions = motion_regions(c_ep, self) if c_ep is not None else []
+            people.append(tuple(Person(mask=m, score=s, source=self.name) for m, s in regions))
+        return SourceResult(self.name, tuple(people), h, w)
+
+
+def motion_regions(c_ep: np.ndarray, params: MotionSource = MotionSource()) -> list[tuple[np.ndarray, float]]:
+    """Person-sized regions of one C_ep map (H, W) float32 (NaN = unknown).
+
+    Returns [(mask (H, W) bool, score in [0, 1])], score = mean violation 1 - C_ep inside the region.
+    """
+    c = np.asarray(c_ep, np.float32)
+    h, w = c.shape
+    known = np.isfinite(c)
+    low = known & (np.nan_to_num(c, nan=1.0) < params.threshold)
+    r = params.smooth_px
+    if r > 0:
+        disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+        low8 = cv2.morphologyEx(low.astype(np.uint8), cv2.MORPH_OPEN, disk)
+        low8 = cv2.morphologyEx(low8, cv2.MORPH_CLOSE, disk)
+    else:
+        low8 = low.astype(np.uint8)
+    n, comp, stats, _ = cv2.connectedComponentsWithStats(low8, connectivity=8)
+    out = []
+    for k in range(1, n):
+        area = stats[k, cv2.CC_STAT_AREA]
+        bw, bh = stats[k, cv2.CC_STAT_WIDTH], stats[k, cv2.CC_STAT_HEIGHT]
+        if not (params.min_area * h * w <= area <= params.max_area * h * w):
+            continue
+        if area < params.min_fill * bw * bh:
+            continue
+        mask = comp == k
+        if max(mask[:, 0].sum(), mask[:, -1].sum()) > params.max_border_span * h or \
+                max(mask[0].sum(), mask[-1].sum()) > params.max_border_span * w:
+            continue
+        inside = np.nan_to_num(c[mask], nan=1.0)
+        out.append((mask, float(np.clip(1.0 - inside.mean(), 0.0, 1.0))))
+    return out

@@ -1,0 +1,195 @@
+"""The people stage on a clip workspace, and the public files it writes.
+
+    people/%05d.png       uint8, 255 = person (final, dilated mask)
+    people/keypoints.json {"format": "mcfx-keypoints-1", "width", "height", "joint_names": [18 names],
+                           "joint_labels": [18 official labels], "frames": [{"index", "people": [
+                           {"track_id", "source", "score", "joints": [[u, v, conf] or null] * 18}]}]}
+
+`keypoint_maps_from_json` turns keypoints.json back into the official label maps the network reads.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+from typing import Sequence
+
+import cv2
+import numpy as np
+
+from mcfx.errors import McfxError
+from mcfx.people.base import PeopleContext, PeopleResult, default_keypoint_radius
+from mcfx.people.combine import CombineParams, run_people
+from mcfx.people.keypoints import JOINT_LABELS, JOINT_NAMES, N_JOINTS, SKELETON, render_label_map
+from mcfx.progress import Progress
+
+SOURCES = ("learned", "selfie", "motion")
+KEYPOINTS_FORMAT = "mcfx-keypoints-1"
+
+
+def keypoints_json(result: PeopleResult) -> dict:
+    """The keypoints.json document of a PeopleResult."""
+    h, w = result.masks.shape[1:]
+    frames = []
+    for i, people in enumerate(result.people):
+        entries = []
+        for p in people:
+            if not p.has_joints:
+                continue
+            joints = [[round(float(u), 2), round(float(v), 2), round(float(c), 3)]
+                      if np.isfinite(u) and np.isfinite(v) and c > 0 else None
+                      for (u, v), c in zip(p.joints, p.joint_conf)]
+            entries.append({"track_id": int(p.track_id), "source": p.source, "score": round(float(p.score), 3),
+                            "joints": joints})
+        frames.append({"index": i, "people": entries})
+    return {"format": KEYPOINTS_FORMAT, "width": int(w), "height": int(h), "joint_names": list(JOINT_NAMES),
+            "joint_labels": JOINT_LABELS.tolist(), "frames": frames}
+
+
+def keypoint_maps_from_json(doc: dict, radius: float | None = None, min_conf: float = 0.5) -> np.ndarray:
+    """Official keypoint label maps (N, H, W) int32 from a keypoints.json document (already parsed)."""
+    if doc.get("format") != KEYPOINTS_FORMAT or list(doc.get("joint_names", [])) != list(JOINT_NAMES):
+        raise McfxError("keypoints.json is not in the mcfx-keypoints-1 format", "re-run `mcfx people CLIP --force`")
+    h, w = int(doc["height"]), int(doc["width"])
+    r = default_keypoint_radius(w) if radius is None else radius
+    maps = np.zeros((len(doc["frames"]), h, w), np.int32)
+    for t, frame in enumerate(doc["frames"]):
+        joints, confs = [], []
+        for person in frame["people"]:
+            arr = np.full((N_JOINTS, 2), np.nan, np.float32)
+            conf = np.zeros(N_JOINTS, np.float32)
+            for j, entry in enumerate(person["joints"]):
+                if entry is not None:
+                    arr[j], conf[j] = entry[:2], entry[2]
+            joints.append(arr)
+            confs.append(conf)
+        maps[t] = render_label_map(joints, confs, h, w, radius=r, min_conf=min_conf)
+    return maps
+
+
+def draw_preview(rgb: np.ndarray, mask: np.ndarray, people) -> np.ndarray:
+    """Frame (H, W, 3) uint8 with the mask tinted, its outline, and each person's skeleton."""
+    out = rgb.astype(np.float32)
+    tint = np.array([255, 60, 200], np.float32)
+    out[mask] = 0.55 * out[mask] + 0.45 * tint
+    out = out.astype(np.uint8)
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    cv2.drawContours(out, contours, -1, (255, 255, 255), 1)
+    for p in people:
+        if not p.has_joints:
+            continue
+        ok = np.isfinite(p.joints).all(axis=1) & (p.joint_conf >= 0.5)
+        colour = tuple(int(c) for c in np.random.default_rng(p.track_id + 7).integers(80, 256, 3))
+        for a, b in SKELETON:
+            if ok[a] and ok[b]:
+                cv2.line(out, tuple(np.round(p.joints[a]).astype(int)), tuple(np.round(p.joints[b]).astype(int)),
+                         colour, 2, cv2.LINE_AA)
+        for j in np.flatnonzero(ok):
+            cv2.circle(out, tuple(np.round(p.joints[j]).astype(int)), 3, (255, 255, 0), -1, cv2.LINE_AA)
+    return out
+
+
+def build_sources(names: Sequence[str], mattes: str | Path | None, progress: Progress) -> list:
+    """Source objects for the requested names; a missing mediapipe is reported and skipped, not fatal
+    when another source (mattes or motion) is left."""
+    from mcfx.people.learned import INSTALL_HINT, MediapipeSource, SelfieSource, learned_available
+    from mcfx.people.mattes import MatteSource
+    from mcfx.people.motion import MotionSource
+
+    bad = [n for n in names if n not in SOURCES]
+    if bad:
+        raise McfxError(f"unknown people source {bad[0]!r}", f"choose from {', '.join(SOURCES)}")
+    sources: list = []
+    if mattes is not None:
+        sources.append(MatteSource(Path(mattes)))
+    wants_learned = [n for n in names if n in ("learned", "selfie")]
+    if wants_learned and not learned_available():
+        if mattes is None and "motion" not in names:
+            raise McfxError("no people source available: mediapipe is not installed and no --mattes were given",
+                            f"install it with: {INSTALL_HINT}; or pass --mattes FOLDER_OR_VIDEO")
+        progress.message(f"people: learned source skipped (mediapipe not installed; install: {INSTALL_HINT})")
+    else:
+        if "learned" in names:
+            sources.append(MediapipeSource())
+        if "selfie" in names:
+            sources.append(SelfieSource())
+    if "motion" in names:
+        sources.append(MotionSource())
+    return sources
+
+
+def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[str] = ("learned", "motion"),
+                        params: CombineParams = CombineParams(), force: bool = False, preview: bool = False,
+                        progress: Progress | None = None, stage_name: str = "people") -> dict:
+    """The people stage on a workspace: reads frames (and parallax C_ep when that stage has run), writes
+    people/%05d.png + people/keypoints.json (and people_preview.mp4). Returns a summary dict.
+
+    The motion source is used only when the parallax stage is complete (its npz hold epipolar_confidence).
+    stage_name: the manifest record (the pipeline may run a first pass, e.g. "people_initial", before
+        parallax exists and the full one after; both write people/).
+    """
+    from mcfx.workspace import atomic_write_image, atomic_write_json
+
+    progress = progress or Progress(quiet=True)
+    frames = np.asarray(ws.frames())
+    n = len(frames)
+    have_parallax = all(ws.parallax_path(i).exists() for i in range(n)) and bool(
+        ws.manifest["stages"].get("parallax", {}).get("complete"))
+    names = [s for s in sources if s != "motion" or have_parallax]
+    if "motion" in sources and not have_parallax:
+        progress.message("people: motion source skipped (run `mcfx parallax` first to enable it)")
+    mattes_key = None
+    if mattes is not None:
+        mp = Path(mattes).resolve()
+        mattes_key = [str(mp), mp.stat().st_mtime if mp.exists() else None]
+    stage_params = {"sources": names, "mattes": mattes_key, "combine": asdict(params), "version": 1}
+    stage = ws.stage(stage_name, stage_params, depends_on=["parallax"] if "motion" in names else [],
+                     outputs=["people", "people_preview.mp4"])
+    out_dir = ws.path / "people"
+    if stage.done and not force and (out_dir / "keypoints.json").exists():
+        progress.message("people: cached")
+        return dict(stage.summary)
+    built = build_sources(names, mattes, progress)
+    if not built:
+        raise McfxError("no people source to run", "pass --mattes, or run `mcfx parallax` first for --sources motion")
+    context = PeopleContext(fps=ws.fps)
+    if any(s.name == "motion" for s in built):
+        maps = []
+        for i in range(n):
+            pp = ws.load_parallax(i)
+            maps.append(pp.get("epipolar_confidence"))
+        context = PeopleContext(epipolar_confidence=maps, fps=ws.fps)
+    stage.begin(force=force)
+    result = run_people(frames, built, context, params, progress)
+    with progress.stage("people:write", total=n) as tick:
+        for i in range(n):
+            atomic_write_image(ws.people_path(i), (result.masks[i] * 255).astype(np.uint8))
+            tick.advance()
+    atomic_write_json(out_dir / "keypoints.json", keypoints_json(result))
+    summary = {
+        "frames": n, "sources": list(result.sources),
+        "frames_with_people": int(result.masks.reshape(n, -1).any(axis=1).sum()),
+        "mean_mask_fraction": float(result.masks.mean()),
+        "tracks": len({p.track_id for f in result.people for p in f}),
+        "people_dir": str(out_dir),
+    }
+    if preview:
+        from mcfx.video import VideoWriter
+
+        h, w = frames.shape[1:3]
+        with VideoWriter(ws.path / "people_preview.mp4", ws.fps, (w, h)) as writer:
+            for i in range(n):
+                writer.write(draw_preview(frames[i], result.masks[i], result.people[i]))
+        summary["preview"] = str(ws.path / "people_preview.mp4")
+    stage.finish(summary)
+    return summary
+
+
+def load_keypoint_maps(ws, radius: float | None = None) -> np.ndarray:
+    """(N, H, W) int32 official keypoint label maps of a workspace (all 0 when the stage has not run)."""
+    path = ws.path / "people" / "keypoints.json"
+    if not path.exists():
+        w, h = ws.working_size
+        return np.zeros((ws.n_frames, h, w), np.int32)
+    return keypoint_maps_from_json(json.loads(path.read_text()), radius=radius)
