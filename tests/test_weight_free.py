@@ -217,3 +217,17 @@ def test_no_floor_no_parallax_still_positive():
     assert eng.last_priors[0][0].kind == "contact"
     hm = ids > 0
     assert np.median(np.abs(np.log(out[hm] / gt[hm]))) < 0.05
+
+
+def test_epipolar_consistent_walker_with_wrong_parallax_is_not_static():
+    import dataclasses
+
+    cam = _camera(144, 256)
+    f, gt, ids = _frame(cam, [(-1.0, 4.5, -0.2)], static_people=(1,))
+    # a walker moving along the epipolar lines: C_ep high, but D_pp on them 50% too far
+    f = dataclasses.replace(f, human_parallax_depth=f.human_parallax_depth * 1.5)
+    eng = GeometricEngine()
+    out = eng.predict([f])[0]
+    assert eng.last_priors[0][0].kind == "contact"
+    hm = ids > 0
+    assert np.median(np.abs(np.log(out[hm] / gt[hm]))) < 0.05

@@ -213,7 +213,7 @@ class PersonPrior:
     label: int
     pixels: int
     kind: str  # "contact", "static", "occluded_object", "occluded_person", "border", "nearest_env", "none"
-    depth: float  # depth at the contact/anchor pixel (0 for "static" / "none")
+    depth: float  # depth at the contact/anchor pixel (median D_pp for "static", 0 for "none")
 
 
 def _rays(K: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -253,6 +253,7 @@ class GeometricParams:
     sparse_weight: float = 0.5  # data weight of projected SfM points on pixels without D_pp
     static_cep: float = 0.7  # median C_ep on a person above which they count as static ...
     static_coverage: float = 0.5  # ... if this fraction of their pixels has D_pp
+    static_agreement: float = 0.25  # ... and that D_pp is within this of the ground-contact depth (if seen)
     occluder_tolerance: float = 0.1  # environment below the feet this much closer than the floor = occluder
     min_person_pixels: int = 30
     floor_tilt_deg: float = 35.0
@@ -336,12 +337,13 @@ class GeometricEngine:
             if len(ys) < p.min_person_pixels:
                 report.append(PersonPrior(k, len(ys), "none", 0.0))
                 continue
-            # people who are in fact static: keep their parallax depth (data term, in predict_frame)
+            # people who are in fact static (epipolar-consistent D_pp on most of them) are candidates for
+            # keeping their parallax depth; decided below, once the geometric anchor is known
+            static_dpp = np.nan
             if f.epipolar_confidence is not None:
                 has = human_dpp[ys, xs] > 0
                 if has.mean() >= p.static_coverage and np.median(f.epipolar_confidence[ys, xs]) >= p.static_cep:
-                    report.append(PersonPrior(k, len(ys), "static", 0.0))
-                    continue
+                    static_dpp = float(np.median(human_dpp[ys, xs][has]))
             bottom = int(ys.max())
             foot = ys >= bottom - 2
             u_c = float(np.median(xs[foot]))
@@ -377,6 +379,12 @@ class GeometricEngine:
                 z_anchor = max(front) if front else z_below
             if kind == "occluded_object" and not np.isfinite(z_anchor):
                 z_anchor = z_below
+            if np.isfinite(static_dpp):
+                # someone walking along the epipolar lines also passes the C_ep test, with a wrong depth:
+                # when the ground contact is seen, D_pp must also agree with it
+                if kind != "contact" or abs(np.log(static_dpp / z_anchor)) < np.log(1 + p.static_agreement):
+                    report.append(PersonPrior(k, len(ys), "static", static_dpp))
+                    continue
             if not np.isfinite(z_anchor) or z_anchor <= 0:
                 # last resort: nearest confident environment depth around the person's bottom
                 mask_k = labels == k
