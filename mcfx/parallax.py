@@ -8,8 +8,8 @@ For a reference frame and one or more source frames with known cameras:
    C_lr = max(0, 1 - r^2), r = forward-backward error in px;
    C_ep = max(0, 1 - (gamma / 2)^2), gamma = px distance of the flowed point to its epipolar line;
    C_pa = 1 - ((min(beta_bar, beta) - beta_bar) / beta_bar)^2, beta = ray angle, beta_bar = 1 degree;
-4. pixels near flow/depth discontinuities are down-weighted (DIS smooths flow across occlusion
-   boundaries and leaves halos of wrong depth; see `edge_confidence`);
+4. pixels near depth discontinuities and occlusions are down-weighted (DIS smooths flow across occlusion
+   boundaries and leaves halos of wrong depth; see `edge_confidence`, `occlusion_confidence`);
 5. several source frames are fused per pixel by a confidence-weighted median in log depth;
 6. pixels with C < 0.25 and human pixels are invalid (depth 0).
 
@@ -49,6 +49,9 @@ class ParallaxParams:
     # `edge_radius_px` exceeds `edge_log_jump` (a depth jump of ~e^x). 0 radius disables it.
     edge_radius_px: int = 3
     edge_log_jump: float = 0.08
+    # Pixels next to an occlusion (forward-backward check failed inside the image) carry the same halo, on
+    # the side the range test cannot see: C ramps from 0 to 1 over this distance from them. 0 disables it.
+    occlusion_radius_px: float = 4.0
     # Fusion: candidates within this relative depth of the weighted median count as agreeing.
     fusion_agreement: float = 0.05
     # Flow backend used when none is passed explicitly (a `mcfx.flow.PRESETS` name).
@@ -64,7 +67,7 @@ class PairParallax:
     c_lr: np.ndarray
     c_ep: np.ndarray
     c_pa: np.ndarray
-    c_edge: np.ndarray
+    c_edge: np.ndarray  # edge * occlusion clean-up factor (not in the paper)
     fb_error: np.ndarray  # r, px (inf where the flow leaves the source image)
     epipolar_error: np.ndarray  # gamma, px
     angle_deg: np.ndarray  # beta, degrees
@@ -163,6 +166,21 @@ def edge_confidence(depth: np.ndarray, valid: np.ndarray, radius_px: int, log_ju
     return np.maximum(0.0, 1.0 - (rng / log_jump) ** 2).astype(np.float32)
 
 
+def occlusion_confidence(fb_error: np.ndarray, lr_tolerance_px: float, radius_px: float) -> np.ndarray:
+    """Factor (H, W) in [0, 1] rising linearly from 0 at occluded pixels to 1 at radius_px away.
+
+    Occluded = the forward-backward check failed (r >= lr_tolerance_px) for a pixel whose flow stays inside
+    the source image; flow leaving the image is not an occlusion edge. radius_px = 0 -> all ones.
+    """
+    if radius_px <= 0:
+        return np.ones(fb_error.shape, np.float32)
+    occluded = np.isfinite(fb_error) & (fb_error >= lr_tolerance_px)
+    if not occluded.any():
+        return np.ones(fb_error.shape, np.float32)
+    dist = cv2.distanceTransform((~occluded).astype(np.uint8), cv2.DIST_L2, 3)
+    return np.clip(dist / radius_px, 0.0, 1.0).astype(np.float32)
+
+
 # --- one pair ------------------------------------------------------------------------------------------
 
 
@@ -200,6 +218,7 @@ def pair_parallax(
     c_pa = angle_confidence(beta, params.angle_tolerance_deg)
     base = c_lr * c_ep * c_pa * good
     c_edge = edge_confidence(depth, good & (base >= params.min_confidence), params.edge_radius_px, params.edge_log_jump)
+    c_edge = c_edge * occlusion_confidence(fb, params.lr_tolerance_px, params.occlusion_radius_px)
     conf = (base * c_edge).astype(np.float32)
     return PairParallax(
         depth=np.where(good, depth, 0.0),
