@@ -17,6 +17,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     # name: (module:function, one-line help shown by `mcfx --help`)
     "people": ("mcfx.cli.people:people_command", "Person masks and keypoints per frame (learned, mattes, motion)."),
     "parallax": ("mcfx.cli.parallax:parallax_command", "Depth from motion parallax (D_pp) and confidence per frame."),
+    "weights": ("mcfx.cli.weights:weights_command", "Install / list checkpoints of the paper's network (verified, user cache)."),
 }
 
 
