@@ -38,11 +38,13 @@ def epipolar_confidence_from_flow(flow: np.ndarray, F: np.ndarray, e_t: float = 
     return np.maximum(0.0, 1.0 - (d / e_t) ** 2).astype(np.float32)
 
 
-def fit_fundamental(flow: np.ndarray, step: int = 8, threshold: float = 1.0, seed: int = 0) -> np.ndarray | None:
+def fit_fundamental(flow: np.ndarray, step: int = 8, threshold: float = 1.0, seed: int = 0,
+                    homography_share: float = 0.8) -> np.ndarray | None:
     """F (3, 3) of the dominant (background) motion in a flow field (H, W, 2), by RANSAC on a pixel grid.
 
-    Returns None when the fit fails or the motion has too little parallax to define F (almost every point
-    also fits one homography, i.e. a static or purely rotating camera).
+    Returns None when the fit fails or the motion has too little parallax to define F: a share
+    `homography_share` of the points fits one homography (static or purely rotating camera, distant or
+    planar scene).
     """
     h, w = flow.shape[:2]
     v, u = np.mgrid[step // 2:h:step, step // 2:w:step]
@@ -57,8 +59,9 @@ def fit_fundamental(flow: np.ndarray, step: int = 8, threshold: float = 1.0, see
     F, f_in = cv2.findFundamentalMat(p1, p2, cv2.FM_RANSAC, threshold, 0.999)
     if F is None or F.shape != (3, 3):
         return None
-    # A homography that explains (nearly) as many points as F leaves F undetermined (no parallax).
-    if Hm is not None and h_in.sum() >= 0.95 * f_in.sum():
+    # When one homography explains most points, F is undetermined (no parallax, or a planar scene): any
+    # epipole fits, and RANSAC would pick one that also explains the moving people.
+    if Hm is not None and h_in.sum() >= homography_share * len(p1):
         return None
     return F
 

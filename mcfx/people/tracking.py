@@ -2,7 +2,8 @@
 
 Detections of consecutive frames are matched by mask overlap (Hungarian assignment). A person missing for up to
 `max_gap` frames between two sightings is filled in: the previous mask is carried forward by the optical flow
-(and the next one backward), and each gap frame takes the nearer of the two; joints are interpolated linearly.
+(the median flow over the mask, frame to frame) and the next one backward, and each gap frame takes the nearer
+of the two; joints are interpolated linearly.
 Tracks seen in fewer than `min_track_len` frames are dropped as flickering false positives.
 """
 
@@ -84,12 +85,26 @@ def warp_mask(mask: np.ndarray, flow_to_source: np.ndarray) -> np.ndarray:
     return warped > 0.5
 
 
+def shift_mask(mask: np.ndarray, flow_from_mask: np.ndarray) -> np.ndarray:
+    """Move a mask (H, W) bool by the median of the flow (H, W, 2) over its pixels (mask's frame -> next).
+
+    A robust whole-person translation: per-pixel warping erodes the leading edge, because flow is smoothed
+    across motion boundaries and each chained step loses a few pixels.
+    """
+    if not mask.any():
+        return mask.copy()
+    du, dv = np.median(flow_from_mask[mask], axis=0)
+    M = np.float32([[1, 0, du], [0, 1, dv]])
+    h, w = mask.shape
+    return cv2.warpAffine(mask.astype(np.uint8), M, (w, h), flags=cv2.INTER_NEAREST, borderValue=0) > 0
+
+
 def _propagate(mask: np.ndarray, start: int, stop: int, flow: FlowFn) -> dict[int, np.ndarray]:
     """Masks for frames start+-1 .. stop (inclusive), chaining one-frame flows from `start`."""
     step = 1 if stop > start else -1
     out, m = {}, mask
     for t in range(start + step, stop + step, step):
-        m = warp_mask(m, flow(t, t - step))
+        m = shift_mask(m, flow(t - step, t))
         out[t] = m
     return out
 

@@ -1,0 +1,187 @@
+"""Combination rules, mattes, the optional learned source, and the workspace stage / CLI end to end."""
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from mcfx.errors import McfxError
+from mcfx.people.base import PeopleContext, Person, SourceResult
+from mcfx.people.combine import CombineParams, combine, dilate
+from mcfx.people.keypoints import JOINT_INDEX
+from mcfx.people.mattes import MatteSource, read_mattes
+from mcfx.people.tracking import TrackingParams
+
+SHARED = Path(__file__).resolve().parents[2] / "shared"
+
+
+def _box(h, w, v0, v1, u0, u1):
+    m = np.zeros((h, w), bool)
+    m[v0:v1, u0:u1] = True
+    return m
+
+
+def _result(name, per_frame, h, w):
+    return SourceResult(name, tuple(tuple(f) for f in per_frame), h, w)
+
+
+def test_motion_only_kept_when_steady_and_not_overlapping_learned():
+    n, h, w = 8, 60, 80
+    frames = [np.zeros((h, w, 3), np.uint8)] * n
+    learned_mask = _box(h, w, 10, 50, 5, 20)
+    joints = np.full((18, 2), np.nan, np.float32)
+    joints[JOINT_INDEX["nose"]] = [12, 12]
+    conf = np.zeros(18, np.float32)
+    conf[JOINT_INDEX["nose"]] = 1
+    learned = _result("learned", [[Person(mask=learned_mask, joints=joints, joint_conf=conf)]] * n, h, w)
+    steady = _box(h, w, 10, 50, 50, 65)  # a moving person the detector missed
+    overlapping = _box(h, w, 10, 50, 8, 24)  # motion on the detected person: redundant
+    flicker = _box(h, w, 52, 58, 30, 40)
+    motion_frames = [[Person(mask=steady), Person(mask=overlapping)] + ([Person(mask=flicker)] if t == 3 else [])
+                     for t in range(n)]
+    motion = _result("motion", motion_frames, h, w)
+    out = combine([learned, motion], frames, CombineParams(dilate_px=0))
+    for t in range(n):
+        assert np.array_equal(out.masks[t], learned_mask | steady)
+    assert {p.track_id for f in out.people for p in f} == {0, 1}
+    assert out.keypoint_image(0, radius=2)[12, 12] == 1
+
+
+def test_gap_in_learned_is_filled_and_dilation_grows_by_radius():
+    n, h, w = 7, 40, 40
+    frames = [np.zeros((h, w, 3), np.uint8)] * n
+    m = _box(h, w, 10, 30, 10, 20)
+    learned = _result("learned", [[Person(mask=m)] if t != 3 else [] for t in range(n)], h, w)
+    out = combine([learned], frames, CombineParams(dilate_px=2, tracking=TrackingParams(max_gap=2)))
+    assert out.masks[3].any()
+    assert np.array_equal(out.masks[0], dilate(m, 2))
+    assert out.masks[0][8:32, 15].all() and out.masks[0][20, 8:22].all()
+    assert not out.masks[0][7, 15] and not out.masks[0][20, 7]
+
+
+def test_mattes_replace_automatic_masks_and_get_joints(tmp_path):
+    n, h, w = 3, 30, 40
+    frames = [np.zeros((h, w, 3), np.uint8)] * n
+    matte = _box(h, w, 5, 25, 5, 15)
+    for t in range(n):
+        cv2.imwrite(str(tmp_path / f"m{t:03d}.png"), (matte * 255).astype(np.uint8))
+    joints = np.full((18, 2), np.nan, np.float32)
+    joints[JOINT_INDEX["left_wrist"]] = [8, 8]
+    conf = np.zeros(18, np.float32)
+    conf[JOINT_INDEX["left_wrist"]] = 1
+    learned = _result("learned", [[Person(mask=_box(h, w, 4, 20, 4, 30), joints=joints, joint_conf=conf)]] * n, h, w)
+    mattes = MatteSource(tmp_path).detect(frames, PeopleContext())
+    out = combine([mattes, learned], frames, CombineParams(dilate_px=0))
+    assert np.array_equal(out.masks[1], matte)
+    assert out.keypoint_image(1, radius=1)[8, 8] == 11
+
+
+def test_read_mattes_alpha_resize_and_errors(tmp_path):
+    rgba = np.zeros((60, 80, 4), np.uint8)
+    rgba[..., :3] = 255  # white everywhere: only alpha says where the person is
+    rgba[10:50, 20:40, 3] = 255
+    cv2.imwrite(str(tmp_path / "a.png"), rgba)
+    cv2.imwrite(str(tmp_path / "b.png"), rgba)
+    masks = read_mattes(tmp_path, 2, (40, 30))
+    assert masks.shape == (2, 30, 40) and masks[0, 15, 15] and not masks[0, 15, 5]
+    with pytest.raises(McfxError, match="2 mattes but the clip has 3"):
+        read_mattes(tmp_path, 3, (40, 30))
+    with pytest.raises(McfxError, match="does not exist"):
+        read_mattes(tmp_path / "nope", 1, (40, 30))
+
+
+def test_matte_video(tmp_path):
+    from mcfx.video import VideoWriter
+
+    h, w = 64, 96
+    with VideoWriter(tmp_path / "matte.mp4", 24, (w, h)) as writer:
+        for t in range(4):
+            frame = np.zeros((h, w, 3), np.uint8)
+            frame[10:50, 10 + 5 * t:40 + 5 * t] = 255
+            writer.write(frame)
+    masks = read_mattes(tmp_path / "matte.mp4", 4, (w, h))
+    truth = _box(h, w, 10, 50, 25, 55)
+    assert (masks[3] & truth).sum() / (masks[3] | truth).sum() > 0.95
+    with pytest.raises(McfxError, match="has 4 frames"):
+        read_mattes(tmp_path / "matte.mp4", 5, (w, h))
+
+
+def test_without_mediapipe_mattes_still_work_and_message_says_how_to_install(monkeypatch, tmp_path):
+    import mcfx.people.learned as learned
+    from mcfx.people.stage import build_sources
+    from mcfx.progress import Progress
+
+    monkeypatch.setattr(learned, "learned_available", lambda: False)
+    messages = []
+
+    class Capture(Progress):
+        def message(self, text):
+            messages.append(text)
+
+    sources = build_sources(["learned"], tmp_path, Capture(quiet=True))
+    assert [s.name for s in sources] == ["mattes"]
+    assert any("pip install --no-deps mediapipe==0.10.21" in m for m in messages)
+    with pytest.raises(McfxError, match="mediapipe is not installed") as err:
+        build_sources(["learned"], None, Capture(quiet=True))
+    assert "mediapipe==0.10.21" in err.value.hint
+    with pytest.raises(McfxError, match="needs the optional package"):
+        monkeypatch.setattr(learned.importlib.util, "find_spec", lambda name: None)
+        learned.MediapipeSource().detect([np.zeros((8, 8, 3), np.uint8)], PeopleContext())
+
+
+def _davis(seq, n):
+    root = SHARED / "data" / "davis2016" / seq
+    if not root.exists():
+        pytest.skip(f"shared DAVIS data not found at {root}")
+    size = (512, 288)
+    frames = [cv2.cvtColor(cv2.resize(cv2.imread(str(root / "JPEGImages" / f"{i:05d}.jpg")), size,
+                                      interpolation=cv2.INTER_AREA), cv2.COLOR_BGR2RGB) for i in range(n)]
+    gts = [cv2.resize(cv2.imread(str(root / "Annotations" / f"{i:05d}.png"), 0), size,
+                      interpolation=cv2.INTER_NEAREST) > 127 for i in range(n)]
+    return root, frames, gts
+
+
+def test_learned_source_on_real_footage():
+    pytest.importorskip("mediapipe", reason="optional learned source not installed")
+    from mcfx.people.learned import MediapipeSource
+
+    _, frames, gts = _davis("lucia", 8)
+    result = MediapipeSource().detect(frames, PeopleContext())
+    ious = [(result.mask(i) & g).sum() / (result.mask(i) | g).sum() for i, g in enumerate(gts)]
+    assert np.mean(ious) > 0.8
+    person = result.people[0][0]
+    ok = person.joint_conf > 0.5
+    assert ok.sum() >= 10
+    # Confident joints lie on (or next to) the annotated person.
+    near = dilate(gts[0], 6)
+    uv = np.round(person.joints[ok]).astype(int)
+    assert np.mean(near[uv[:, 1].clip(0, 287), uv[:, 0].clip(0, 511)]) > 0.9
+
+
+@pytest.mark.slow
+def test_cli_people_with_mattes_writes_public_layout(tmp_path):
+    from click.testing import CliRunner
+
+    from mcfx.cli import main
+
+    root, _, _ = _davis("hike", 6)
+    clip = tmp_path / "clip"
+    clip.mkdir()
+    mattes = tmp_path / "mattes"
+    mattes.mkdir()
+    for i in range(6):
+        (clip / f"{i:05d}.jpg").write_bytes((root / "JPEGImages" / f"{i:05d}.jpg").read_bytes())
+        (mattes / f"{i:05d}.png").write_bytes((root / "Annotations" / f"{i:05d}.png").read_bytes())
+    ws = tmp_path / "ws"
+    res = CliRunner().invoke(main, ["people", str(clip), "-o", str(ws), "--mattes", str(mattes), "--dilate", "0",
+                                    "--preview", "-q", "--json"])
+    assert res.exit_code == 0, res.output
+    gt = cv2.resize(cv2.imread(str(mattes / "00003.png"), 0), (512, 288), interpolation=cv2.INTER_AREA) > 127
+    out = cv2.imread(str(ws / "people" / "00003.png"), cv2.IMREAD_UNCHANGED)
+    assert out.dtype == np.uint8 and set(np.unique(out)) <= {0, 255}
+    assert np.array_equal(out > 127, gt)
+    assert (ws / "people" / "keypoints.json").exists() and (ws / "people_preview.mp4").exists()
+    bad = CliRunner().invoke(main, ["people", str(clip), "-o", str(tmp_path / "ws2"), "--mattes",
+                                    str(tmp_path / "missing"), "-q"])
+    assert bad.exit_code != 0 and "does not exist" in bad.output
