@@ -350,3 +350,98 @@ def focus_track_person(
         prev, prev_c = sel, cents[best]
         out.append(float(np.median(depth[sel])))
     return np.asarray(out, np.float64)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Whole clips.
+
+
+@dataclass(frozen=True)
+class FocusSpec:
+    """How the focus distance is chosen, per frame. Set one of depth / point / person.
+
+    depth: a fixed focus distance in scene units.
+    point: pixel (x, y) in output-frame coordinates at frame `frame`, followed through the clip in 3-D.
+    person: focus on a person (pick "largest" or "nearest" where it first appears), tracked over frames.
+    smooth_seconds: temporal smoothing (Gaussian sigma) of the focus track, so a rack is a smooth pull.
+    """
+
+    depth: float | None = None
+    point: tuple[float, float] | None = None
+    frame: int = 0
+    person: bool = False
+    pick: str = "largest"
+    smooth_seconds: float = 0.2
+
+
+class _Depths:
+    """Lazy depth maps of a ClipView (index -> clip.depth(i)), so tracks do not hold the whole clip."""
+
+    def __init__(self, clip):
+        self.clip = clip
+
+    def __len__(self) -> int:
+        return self.clip.n_frames
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        return self.clip.depth(i)
+
+
+def focus_track(clip, spec: FocusSpec, fps: float) -> np.ndarray:
+    """Focus depth per frame (N,) for a ClipView (see mcfx.effects.clip_view) and a FocusSpec."""
+    from mcfx.errors import McfxError
+
+    n = clip.n_frames
+    sigma = spec.smooth_seconds * fps
+    if spec.depth is not None:
+        if spec.depth <= 0:
+            raise McfxError(f"focus depth must be positive, got {spec.depth}", "pass --focus-depth > 0")
+        return np.full(n, float(spec.depth))
+    if spec.point is not None:
+        frame_h, frame_w = clip.frame(spec.frame).shape[:2] if 0 <= spec.frame < n else (0, 0)
+        if not 0 <= spec.frame < n:
+            raise McfxError(f"focus frame {spec.frame} is outside the clip (0..{n - 1})", "pass a valid --focus-frame")
+        d_h, d_w = clip.depth(spec.frame).shape
+        x, y = spec.point
+        if not (0 <= x < frame_w and 0 <= y < frame_h):
+            raise McfxError(f"focus point {x:g},{y:g} is outside the {frame_w}x{frame_h} frame",
+                            "pass --focus-point X,Y in source pixels")
+        # Output pixel -> depth-map pixel (pixel centres at integer coordinates in both).
+        u = (x + 0.5) * d_w / frame_w - 0.5
+        v = (y + 0.5) * d_h / frame_h - 0.5
+        cams = [clip.camera(i) for i in range(n)]
+        track = focus_track_point(_Depths(clip), cams, (min(max(u, 0), d_w - 1), min(max(v, 0), d_h - 1)), spec.frame)
+        return smooth_track(track, sigma)
+    if spec.person:
+        track = focus_track_person((clip.person(i) for i in range(n)), (clip.depth(i) for i in range(n)), spec.pick)
+        if not np.isfinite(track).any():
+            raise McfxError("no person was found in any frame to focus on",
+                            "pass --focus-depth or --focus-point instead, or supply mattes to `mcfx depth`")
+        return smooth_track(track, sigma)
+    raise McfxError("no focus given", "pass --focus-depth, --focus-point or --focus-person")
+
+
+def defocus_clip(
+    clip,
+    focus_depths: Sequence[float],
+    params: DefocusParams = DefocusParams(),
+    focus_map: bool = False,
+    progress=None,
+) -> Iterator[tuple[np.ndarray, np.ndarray | None]]:
+    """Stream (defocused frame, focus-map image or None) for every frame of a ClipView, in order.
+
+    Depth is upsampled edge-aware to each frame's size, so the blur is computed at the output size.
+    """
+    from mcfx.effects.clip_view import upsample_depth_to
+    from mcfx.progress import Progress
+
+    progress = progress or Progress(quiet=True)
+    with progress.stage("defocus", total=clip.n_frames) as tick:
+        for i in range(clip.n_frames):
+            frame = clip.frame(i)
+            depth = upsample_depth_to(clip.depth(i), frame)
+            out = defocus_frame(frame, depth, float(focus_depths[i]), params)
+            fmap = focus_map_image(frame, depth, float(focus_depths[i]), params) if focus_map else None
+            tick.note(f"focus {focus_depths[i]:.3g}")
+            tick.advance()
+            yield out, fmap

@@ -21,11 +21,12 @@ from __future__ import annotations
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator, Protocol, Sequence
+from typing import Iterator, Sequence
 
 import cv2
 import numpy as np
 
+from mcfx.effects.clip_view import ArrayClip, ClipView
 from mcfx.geometry import Camera, project, relative_pose, scale_intrinsics, transform_points
 from mcfx.progress import Progress
 
@@ -63,45 +64,13 @@ class StereoParams:
     max_stretch: float = 0.05
 
 
-class ClipView(Protocol):
-    """Random access to what an effect needs. Frames at the output (source) size; depth, cameras and
-    person masks at the working size (cameras' K match the depth maps)."""
-
-    n_frames: int
-
-    def frame(self, i: int) -> np.ndarray: ...  # (H, W, 3) uint8
-
-    def depth(self, i: int) -> np.ndarray: ...  # (h, w) float32 > 0
-
-    def camera(self, i: int) -> Camera: ...
-
-    def person(self, i: int) -> np.ndarray | None: ...  # (h, w) bool or None
-
-
-@dataclass
-class ArrayClip:
-    """A ClipView over in-memory arrays: frames (N, H, W, 3), depths (N, h, w), cameras, masks (N, h, w)."""
-
-    frames: np.ndarray
-    depths: np.ndarray
-    cameras: Sequence[Camera]
-    masks: np.ndarray | None = None
-
-    @property
-    def n_frames(self) -> int:
-        return len(self.frames)
-
-    def frame(self, i: int) -> np.ndarray:
-        return np.asarray(self.frames[i])
-
-    def depth(self, i: int) -> np.ndarray:
-        return np.asarray(self.depths[i], np.float32)
-
-    def camera(self, i: int) -> Camera:
-        return self.cameras[i]
-
-    def person(self, i: int) -> np.ndarray | None:
-        return None if self.masks is None else np.asarray(self.masks[i]) > 0
+def fill_offsets(max_offset: int) -> tuple[int, ...]:
+    """Frame offsets to try for fills, nearest first, alternating sides: (3, -3, 6, -6, ...) up to max_offset."""
+    if max_offset <= 0:
+        return ()
+    steps = sorted({min(max_offset, s) for s in (1, 3, 6, 10, 15, 22, 30) if s <= max_offset} | {max_offset})
+    steps = [s for s in steps if s > 1 or max_offset < 3]
+    return tuple(o for s in steps for o in (s, -s))
 
 
 def clip_depth_stats(depths: Sequence[np.ndarray] | Iterator[np.ndarray]) -> float:
