@@ -102,13 +102,16 @@ def epipolar_residual(F: np.ndarray, uv_ref: np.ndarray, uv_src: np.ndarray) -> 
     Returns (distance (...), foot (..., 2)), foot = uv_src moved perpendicularly onto its epipolar line.
     Where the line is undefined (F = 0, e.g. no baseline) the distance is 0 and foot = uv_src.
     """
-    line = uv_ref[..., 0, None] * F[:, 0] + uv_ref[..., 1, None] * F[:, 1] + F[:, 2]
-    norm = np.hypot(line[..., 0], line[..., 1])
-    ok = norm > 1e-12 * max(1.0, float(np.abs(F).max()))
-    safe = np.where(ok, norm, 1.0)
-    signed = np.where(ok, (line[..., 0] * uv_src[..., 0] + line[..., 1] * uv_src[..., 1] + line[..., 2]) / safe, 0.0)
-    foot = uv_src - (signed / safe)[..., None] * line[..., :2]
-    return np.abs(signed), foot
+    u, v = uv_ref[..., 0], uv_ref[..., 1]
+    a = F[0, 0] * u + F[0, 1] * v + F[0, 2]
+    b = F[1, 0] * u + F[1, 1] * v + F[1, 2]
+    c = F[2, 0] * u + F[2, 1] * v + F[2, 2]
+    norm2 = a * a + b * b
+    ok = norm2 > (1e-12 * max(1.0, float(np.abs(F).max()))) ** 2
+    inv = np.where(ok, 1.0 / np.where(ok, norm2, 1.0), 0.0)
+    s = (a * uv_src[..., 0] + b * uv_src[..., 1] + c) * inv  # signed distance / |(a, b)|
+    foot = np.stack([uv_src[..., 0] - s * a, uv_src[..., 1] - s * b], axis=-1)
+    return np.abs(s) * np.sqrt(norm2), foot
 
 
 def triangulate_ref_depth(
@@ -125,29 +128,35 @@ def triangulate_ref_depth(
     R, t = ref_to_src[:3, :3], ref_to_src[:3, 3]
     F = np.linalg.inv(K_src).T @ skew(t) @ R @ np.linalg.inv(K_ref)
     _, foot = epipolar_residual(F, uv_ref, uv_src)
-    ones = np.ones(uv_ref.shape[:-1] + (1,))
-    rays = np.concatenate([uv_ref, ones], axis=-1) @ np.linalg.inv(K_ref).T  # z-component 1
-    A = rays @ (K_src @ R).T  # projective image of the ref ray's direction in src
+    # Projective image of the ref ray's direction in src: A = M [u, v, 1]; of the src centre offset: B.
+    M = K_src @ R @ np.linalg.inv(K_ref)
     B = K_src @ t
-    f = np.concatenate([foot, ones], axis=-1)
-    axf = np.cross(A, f)
-    bxf = np.cross(np.broadcast_to(B, f.shape), f)
-    den = np.einsum("...i,...i->...", axf, axf)
-    num = -np.einsum("...i,...i->...", axf, bxf)
-    ok = den > 1e-18 * np.einsum("...i,...i->...", A, A) * np.einsum("...i,...i->...", f, f)
-    ok &= float(t @ t) > 0.0
+    u, v = uv_ref[..., 0], uv_ref[..., 1]
+    A0 = M[0, 0] * u + M[0, 1] * v + M[0, 2]
+    A1 = M[1, 0] * u + M[1, 1] * v + M[1, 2]
+    A2 = M[2, 0] * u + M[2, 1] * v + M[2, 2]
+    fx, fy = foot[..., 0], foot[..., 1]
+    # (z A + B) x f = 0 with f = (fx, fy, 1): least squares over the three components.
+    ax = (A1 - A2 * fy, A2 * fx - A0, A0 * fy - A1 * fx)
+    bx = (B[1] - B[2] * fy, B[2] * fx - B[0], B[0] * fy - B[1] * fx)
+    den = ax[0] * ax[0] + ax[1] * ax[1] + ax[2] * ax[2]
+    num = -(ax[0] * bx[0] + ax[1] * bx[1] + ax[2] * bx[2])
+    scale = (A0 * A0 + A1 * A1 + A2 * A2) * (fx * fx + fy * fy + 1.0)
+    ok = (den > 1e-18 * scale) & (float(t @ t) > 0.0)
     return np.where(ok, num / np.where(ok, den, 1.0), np.nan)
 
 
 def ray_angle(ref_to_src: np.ndarray, points_ref: np.ndarray) -> np.ndarray:
     """Angle in radians (...) at 3-D points (..., 3) (ref-camera coords) between the rays to both camera centres."""
     R, t = ref_to_src[:3, :3], ref_to_src[:3, 3]
-    c_src = -R.T @ t
-    a = points_ref
-    b = points_ref - c_src
-    cross = np.linalg.norm(np.cross(a, b), axis=-1)
-    dot = np.einsum("...i,...i->...", a, b)
-    return np.arctan2(cross, dot)
+    c = -R.T @ t
+    x, y, z = points_ref[..., 0], points_ref[..., 1], points_ref[..., 2]
+    # a = X, b = X - c: |a x b| = |X x c|, a . b = |X|^2 - X . c
+    cx = y * c[2] - z * c[1]
+    cy = z * c[0] - x * c[2]
+    cz = x * c[1] - y * c[0]
+    dot = x * x + y * y + z * z - (x * c[0] + y * c[1] + z * c[2])
+    return np.arctan2(np.sqrt(cx * cx + cy * cy + cz * cz), dot)
 
 
 def umeyama_similarity(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:

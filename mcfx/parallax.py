@@ -207,9 +207,11 @@ def pair_parallax(
     T = relative_pose(ref, src)
     gamma, _ = epipolar_residual(fundamental_matrix(ref, src), uv, q)
     depth = triangulate_ref_depth(ref.K, src.K, T, uv, q)
-    rays = np.concatenate([uv, np.ones((h, w, 1))], axis=-1) @ np.linalg.inv(ref.K).T
-    points = rays * np.nan_to_num(depth, nan=0.0)[..., None]
-    z_src = points @ T[2, :3] + T[2, 3]
+    Ki = np.linalg.inv(ref.K)
+    z = np.nan_to_num(depth, nan=0.0)
+    points = np.stack([(Ki[0, 0] * uv[..., 0] + Ki[0, 1] * uv[..., 1] + Ki[0, 2]) * z,
+                       (Ki[1, 0] * uv[..., 0] + Ki[1, 1] * uv[..., 1] + Ki[1, 2]) * z, z], axis=-1)
+    z_src = T[2, 0] * points[..., 0] + T[2, 1] * points[..., 1] + T[2, 2] * z + T[2, 3]
     good = np.isfinite(depth) & (depth > 0) & (z_src > 0)
     beta = np.where(good, np.degrees(ray_angle(T, points)), 0.0)
 

@@ -1,0 +1,118 @@
+"""Flow, parallax and fusion: time per frame and accuracy on a synthetic clip with exact ground truth.
+
+    python benchmarks/bench_parallax.py [--frames 6] [--sources 3]
+
+Prints markdown tables: (1) DIS flow ms per flow field per preset, with ratios to MEDIUM measured in the
+same run, and flow end-point error against the exact flow; (2) parallax ms per frame (flows, geometry,
+fusion) and D_pp accuracy on static pixels with the ground-truth cameras, for edge clean-up on/off and
+1 vs N fused sources.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from mcfx.flow import PRESETS, DISFlow
+from mcfx.geometry import backproject, pixel_grid, project, relative_pose, transform_points
+from mcfx.parallax import ParallaxParams, SourceView, combine_pairs, pair_parallax
+from mcfx.synth import SceneConfig, generate_clip
+
+
+def exact_flow(clip, r: int, s: int) -> np.ndarray:
+    """(H, W, 2) flow of the static scene (people removed) from frame r to s."""
+    depth = clip.background_depth[r]
+    pts = transform_points(relative_pose(clip.cameras[r], clip.cameras[s]), backproject(depth, clip.K))
+    uv, _ = project(pts, clip.K)
+    return uv - pixel_grid(*depth.shape)
+
+
+def timed(fn, repeat: int = 3):
+    best, out = np.inf, None
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t)
+    return best, out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=6, help="reference frames evaluated")
+    ap.add_argument("--sources", type=int, default=3)
+    ap.add_argument("--gap", type=int, default=6, help="frame gap to the first source")
+    args = ap.parse_args()
+    clip = generate_clip(SceneConfig(n_frames=40, width=512, height=288, seed=0))
+    n = len(clip.frames)
+    refs = np.linspace(args.gap, n - 1 - args.gap, args.frames).astype(int)
+    static = clip.person_ids == 0
+
+    # ---- flow presets
+    print(f"## DIS flow at {clip.frames.shape[2]}x{clip.frames.shape[1]} (static pixels, exact flow from GT)\n")
+    print("| preset | ms / flow | vs medium | EPE median px | EPE p90 px |")
+    print("|---|---|---|---|---|")
+    rows = {}
+    for preset in PRESETS:
+        be = DISFlow(preset)
+        times, epes = [], []
+        for r in refs:
+            s = r + args.gap
+            dt, f = timed(lambda: be.flow(clip.frames[r], clip.frames[s]))
+            times.append(dt)
+            gt = exact_flow(clip, r, s)
+            h, w = gt.shape[:2]
+            tgt = pixel_grid(h, w) + gt
+            inside = (tgt[..., 0] >= 0) & (tgt[..., 0] <= w - 1) & (tgt[..., 1] >= 0) & (tgt[..., 1] <= h - 1)
+            e = np.linalg.norm(f - gt, axis=-1)[static[r] & inside]
+            epes.append(e)
+        e = np.concatenate(epes)
+        rows[preset] = (np.mean(times) * 1e3, np.median(e), np.percentile(e, 90))
+    for preset, (ms, med, p90) in rows.items():
+        print(f"| {preset} | {ms:.1f} | {ms / rows['medium'][0]:.2f}x | {med:.3f} | {p90:.3f} |")
+
+    # ---- parallax per frame
+    offsets = [args.gap, -args.gap, 2 * args.gap, -2 * args.gap][: args.sources]
+    print(f"\n## Parallax per frame ({args.sources} sources at offsets {offsets}, GT cameras)\n")
+    print("| flow | edge clean-up | sources | ms / frame (flow + geometry + fusion) | coverage (static) "
+          "| median rel err | p90 | p99 |")
+    print("|---|---|---|---|---|---|---|---|")
+    base = ParallaxParams()
+    for preset in ("medium", "fine"):
+        for edge in (0, base.edge_radius_px):
+            params = replace(base, flow_preset=preset, edge_radius_px=edge)
+            be = DISFlow(preset)
+            for k in sorted({1, args.sources}):
+                errs, covs, t_total = [], [], 0.0
+                for r in refs:
+                    srcs = [r + o for o in offsets[:k] if 0 <= r + o < n]
+                    t0 = time.perf_counter()
+                    pairs = [pair_parallax(clip.cameras[r], clip.cameras[s], be.flow(clip.frames[r], clip.frames[s]),
+                                           be.flow(clip.frames[s], clip.frames[r]), params) for s in srcs]
+                    res = combine_pairs(pairs, srcs, clip.person_ids[r] > 0, params)
+                    t_total += time.perf_counter() - t0
+                    ok = res.depth > 0
+                    st = static[r]
+                    covs.append(ok[st].mean())
+                    errs.append(np.abs(res.depth[ok & st] / clip.depth[r][ok & st] - 1))
+                e = np.concatenate(errs)
+                print(f"| {preset} | {'r=%d' % edge if edge else 'off'} | {k} | {t_total / len(refs) * 1e3:.0f} | "
+                      f"{np.mean(covs):.1%} | {np.median(e):.2%} | {np.percentile(e, 90):.2%} | "
+                      f"{np.percentile(e, 99):.1%} |")
+
+    # ---- the geometry + fusion part alone (flows precomputed)
+    be = DISFlow("medium")
+    r = refs[len(refs) // 2]
+    srcs = [r + o for o in offsets if 0 <= r + o < n]
+    flows = [(be.flow(clip.frames[r], clip.frames[s]), be.flow(clip.frames[s], clip.frames[r])) for s in srcs]
+    dt_pair, pairs = timed(lambda: [pair_parallax(clip.cameras[r], clip.cameras[s], f, b, base)
+                                    for s, (f, b) in zip(srcs, flows)])
+    dt_fuse, _ = timed(lambda: combine_pairs(pairs, srcs, clip.person_ids[r] > 0, base))
+    print(f"\nGeometry + confidence: {dt_pair / len(srcs) * 1e3:.1f} ms per pair; fusion of {len(srcs)}: "
+          f"{dt_fuse * 1e3:.1f} ms.")
+
+
+if __name__ == "__main__":
+    main()
