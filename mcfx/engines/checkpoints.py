@@ -21,7 +21,6 @@ import tempfile
 import urllib.error
 import urllib.parse
 import urllib.request
-import zipfile
 from dataclasses import asdict, dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -72,29 +71,33 @@ class Checkpoint:
     source: str
 
 
-def _read_untrusted(path: Path) -> object:
+def _read_untrusted(path: Path, name: str | None = None) -> object:
+    """torch.load with weights_only=True; every failure becomes a McfxError naming ``name`` (default: file name)."""
+    name = name or path.name
     if not path.is_file():
         raise McfxError(f"checkpoint {path} does not exist", "pass the path of a .pth file")
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as err:
         text = str(err)
-        if "Weights only load failed" not in text:  # e.g. "invalid load key": just not a pickle
+        if "Unsupported global" not in text:  # "invalid load key", "Unsupported operand": not a checkpoint
+            detail = next((line.strip() for line in text.splitlines() if line.strip().startswith("Unsupported")),
+                          text.strip().splitlines()[0] if text.strip() else "unreadable")
             raise McfxError(
-                f"{path.name} is not a PyTorch checkpoint ({text.strip()[:100]})",
+                f"{name} is not a PyTorch checkpoint ({detail[:100]})",
                 "pass a .pth file written by torch.save(model.state_dict())",
             ) from None
         # weights_only refuses any global outside torch's allow-list: exactly the code-running pickles
         detail = next((line.strip() for line in text.splitlines() if "Unsupported global" in line), "")
         detail = detail.split(". Please")[0].replace("WeightsUnpickler error: ", "")
         raise McfxError(
-            f"{path.name} contains Python objects, not just tensors, and was refused for safety"
+            f"{name} contains Python objects, not just tensors, and was refused for safety"
             + (f" ({detail[:120]})" if detail else ""),
             "use the official best_depth_Ours_Bilinear_inc_{3,6,7}_net_G.pth files; never unpickle untrusted files",
         ) from None
-    except (RuntimeError, EOFError, OSError, ValueError, zipfile.BadZipFile, AttributeError, KeyError) as err:
+    except Exception as err:  # noqa: BLE001 - torch.load raises anything on garbage; the file is untrusted input
         raise McfxError(
-            f"{path.name} is not a PyTorch checkpoint ("
+            f"{name} is not a PyTorch checkpoint ("
             + (f"{type(err).__name__}: {str(err).strip()[:100]}" if str(err).strip() else "empty or truncated")
             + ")",
             "pass a .pth file written by torch.save(model.state_dict())",
@@ -260,7 +263,8 @@ def install(
         with os.fdopen(fd, "wb") as out:
             sha, size = _fetch_to(source, out, progress, timeout)
         label = Path(urllib.parse.urlparse(source).path).name if _is_url(source) else Path(source).name
-        checkpoint = normalise_state_dict(_read_untrusted(tmp), source=label or source)
+        label = label or source
+        checkpoint = normalise_state_dict(_read_untrusted(tmp, label), source=label)
         name = official_name(checkpoint.num_input)
         target = target_dir / name
         records = _read_records(target_dir)
