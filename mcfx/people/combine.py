@@ -32,6 +32,8 @@ class CombineParams:
     tracking: association and gap filling of learned people.
     motion_min_track / motion_min_coverage: how steady a motion-only track must be.
     motion_max_overlap: motion regions overlapping learned people by more than this fraction are dropped.
+    motion_min_aspect: least height / width of a motion-only region's box when a learned source ran (flow
+        failures and misfit parallax on real footage form wide blobs; a walking or running person is upright).
     """
 
     dilate_px: int = 2
@@ -39,6 +41,7 @@ class CombineParams:
     motion_min_track: int = 5
     motion_min_coverage: float = 0.7
     motion_max_overlap: float = 0.2
+    motion_min_aspect: float = 1.0
 
 
 def flow_cache(frames: Sequence[np.ndarray], backend: FlowBackend) -> FlowFn:
@@ -73,6 +76,12 @@ def _attach_joints(targets: Sequence[Person], donors: Sequence[Person]) -> list[
                     best, best_overlap = d, overlap
         out.append(replace(p, joints=best.joints, joint_conf=best.joint_conf) if best is not None else p)
     return out
+
+
+def _aspect(mask: np.ndarray) -> float:
+    """Bounding-box height / width of a (H, W) bool mask."""
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    return (rows[-1] - rows[0] + 1) / (cols[-1] - cols[0] + 1) if len(rows) else 0.0
 
 
 def combine(results: Sequence[SourceResult], frames: Sequence[np.ndarray], params: CombineParams = CombineParams(),
@@ -110,7 +119,8 @@ def combine(results: Sequence[SourceResult], frames: Sequence[np.ndarray], param
                     covered |= p.mask
                 covered = dilate(covered, 4)
                 extra.append([p for r in motion for p in r.people[t]
-                              if np.count_nonzero(p.mask & covered) <= params.motion_max_overlap * np.count_nonzero(p.mask)])
+                              if np.count_nonzero(p.mask & covered) <= params.motion_max_overlap * np.count_nonzero(p.mask)
+                              and (not learned or _aspect(p.mask) >= params.motion_min_aspect)])
             motion_params = replace(params.tracking, min_track_len=params.motion_min_track,
                                     min_coverage=params.motion_min_coverage)
             moving = fill_gaps(assign_tracks(extra, motion_params), flow, motion_params)
