@@ -1,0 +1,327 @@
+"""Remove people from a video by filling their masks with the background seen in other frames (paper Sec. 5.4).
+
+For a target frame, each candidate source frame's depth map becomes a triangle heightfield textured with
+that frame; rendered into the target camera with the relative pose it shows what the source saw behind
+the person. A rendered pixel fills the hole where it is valid: covered by a triangle that does not span a
+depth discontinuity, not a person in the source, and at a depth consistent with the target's background
+(behind the removed person, not in front of the background estimated around the hole). Sources are
+chosen by projecting sampled 3-D points of the hole into candidates (a cheap visibility test), nearest in
+time first, until the hole is filled; only what no frame saw is inpainted (cv2.inpaint).
+
+Inputs are sequences indexed by frame (numpy arrays or `mcfx.effects.LazySequence`): frames at the
+output resolution, depth and cameras at the working resolution, person masks at any resolution.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from dataclasses import dataclass
+from typing import Iterator, Sequence
+
+import cv2
+import numpy as np
+
+from mcfx.geometry import Camera, backproject, project, relative_pose, scale_intrinsics, transform_points
+from mcfx.progress import Progress
+from mcfx.render import Heightfield, Renderer
+
+NOT_HOLE = -1
+INPAINTED = -2
+
+
+@dataclass(frozen=True)
+class RemovePeopleParams:
+    """Options of people removal."""
+
+    window: int = 200  # source frames at most this many frames away from the target
+    max_sources: int = 12  # render at most this many sources per target
+    dilate: int = 3  # grow person masks by this many output pixels (masks miss hair and edges)
+    max_stretch: float = 0.06  # relative depth jump that marks a heightfield triangle as a discontinuity
+    front_tolerance: float = 0.03  # a fill must lie behind the removed person's depth by at least -3 %
+    background_tolerance: float = 0.25  # ... and not more than 25 % in front of the background estimate
+    min_gain: float = 0.01  # a candidate must see at least this fraction of the hole's samples still unfilled
+    done_fraction: float = 0.002  # stop looking for sources when this little of the hole is left
+    samples: int = 600  # hole points used to predict what a candidate sees
+    inpaint_radius: int = 5
+    color_match: bool = True  # per-source gain so exposure changes between frames do not show as patches
+
+
+@dataclass(frozen=True)
+class RemovedFrame:
+    """One output frame. image: (H, W, 3) uint8; hole: (H, W) bool (the dilated person mask); fill_source:
+    (H, W) int32, NOT_HOLE (-1) outside the hole, INPAINTED (-2) where no frame saw it, else the source
+    frame index; sources: frames rendered for this target, in order."""
+
+    index: int
+    image: np.ndarray
+    hole: np.ndarray
+    fill_source: np.ndarray
+    sources: tuple[int, ...]
+
+    @property
+    def hole_pixels(self) -> int:
+        return int(self.hole.sum())
+
+    @property
+    def filled_from_frames(self) -> int:
+        return int((self.fill_source >= 0).sum())
+
+    @property
+    def filled_fraction(self) -> float:
+        """Fraction of hole pixels filled from other frames (the rest is inpainted); 1 when there is no hole."""
+        return self.filled_from_frames / self.hole_pixels if self.hole_pixels else 1.0
+
+
+def _as_mask(mask: np.ndarray) -> np.ndarray:
+    mask = np.asarray(mask)
+    return mask > (127 if mask.dtype == np.uint8 and mask.max() > 1 else 0)
+
+
+def _resize_mask(mask: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    if (mask.shape[1], mask.shape[0]) == tuple(size):
+        return mask
+    return cv2.resize(mask.astype(np.uint8) * 255, size, interpolation=cv2.INTER_LINEAR) > 0
+
+
+def _dilate(mask: np.ndarray, radius: int) -> np.ndarray:
+    if radius <= 0:
+        return mask
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+    return cv2.dilate(mask.astype(np.uint8), k) > 0
+
+
+def fill_from_known(values: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """(h, w) float32 `values` with the unknown pixels filled smoothly from the known ones (push-pull:
+    a weighted image pyramid down until everything is covered, then back up)."""
+    values = values.astype(np.float32)
+    k = known.astype(np.float32)
+    if known.all() or not known.any():
+        return values if known.all() else np.full_like(values, 0.0)
+    h, w = values.shape
+    if min(h, w) <= 2:
+        return np.where(known, values, np.float32(values[known].mean()))
+    size = (max(1, w // 2), max(1, h // 2))
+    vs = cv2.resize(values * k, size, interpolation=cv2.INTER_AREA)
+    ks = cv2.resize(k, size, interpolation=cv2.INTER_AREA)
+    coarse = fill_from_known(vs / np.maximum(ks, 1e-6), ks > 1e-6)
+    up = cv2.resize(coarse, (w, h), interpolation=cv2.INTER_LINEAR)
+    return np.where(known, values, up)
+
+
+def background_depth_estimate(depth: np.ndarray, hole: np.ndarray) -> np.ndarray:
+    """(h, w) depth with the hole (the people) replaced by a smooth fill from the depth around it, in log depth.
+
+    The fill is the expected background behind a person: rough (a person in front of a far opening gets a
+    near estimate), so callers only use it with a generous tolerance.
+    """
+    if not hole.any() or hole.all():
+        return depth.astype(np.float32)
+    log_d = np.log(np.maximum(depth, 1e-6)).astype(np.float32)
+    filled = fill_from_known(log_d, ~hole)
+    # the background is at least as far as the person standing in front of it
+    return np.exp(np.maximum(filled, log_d)).astype(np.float32)
+
+
+@dataclass
+class _Proxy:
+    """A frame's coarse depth and person mask for the visibility test (small enough to keep for every frame)."""
+
+    depth: np.ndarray  # (h/s, w/s)
+    person: np.ndarray  # (h/s, w/s) bool, dilated
+    K: np.ndarray  # intrinsics of the coarse grid
+
+
+class PeopleRemover:
+    """Fills person masks from other frames. Keeps small caches (coarse proxies, a few GPU heightfields).
+
+    frames: sequence of (H, W, 3) uint8 at the output resolution; depths: sequence of (h, w) float32 z-depth
+    (> 0) at the cameras' resolution; cameras: sequence of Camera for (h, w); masks: sequence of person
+    masks (bool or uint8 255 = person) at any resolution.
+    """
+
+    def __init__(self, renderer: Renderer, frames: Sequence[np.ndarray], depths: Sequence[np.ndarray],
+                 cameras: Sequence[Camera], masks: Sequence[np.ndarray], params: RemovePeopleParams | None = None,
+                 heightfield_cache: int = 10):
+        if not (len(frames) == len(depths) == len(cameras) == len(masks)):
+            raise ValueError(f"frames/depths/cameras/masks differ in length: "
+                             f"{len(frames)}/{len(depths)}/{len(cameras)}/{len(masks)}")
+        self.renderer = renderer
+        self.frames, self.depths, self.cameras, self.masks = frames, depths, cameras, masks
+        self.params = params or RemovePeopleParams()
+        self._proxies: dict[int, _Proxy] = {}
+        self._hf: OrderedDict[int, Heightfield] = OrderedDict()
+        self._hf_cache = heightfield_cache
+        self.n_renders = 0
+
+    def close(self) -> None:
+        for hf in self._hf.values():
+            hf.release()
+        self._hf.clear()
+
+    # -- caches -------------------------------------------------------------------------------------
+    def _proxy(self, i: int) -> _Proxy:
+        if i not in self._proxies:
+            depth = np.asarray(self.depths[i], dtype=np.float32)
+            h, w = depth.shape
+            step = max(1, min(h, w) // 72)
+            size = (max(1, w // step), max(1, h // step))
+            coarse = cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST)
+            person = _resize_mask(_as_mask(self.masks[i]), size)
+            person = _dilate(person, 1)
+            K = scale_intrinsics(self.cameras[i].K, size[0] / w, size[1] / h)
+            self._proxies[i] = _Proxy(coarse, person, K)
+        return self._proxies[i]
+
+    def _heightfield(self, i: int) -> Heightfield:
+        if i in self._hf:
+            self._hf.move_to_end(i)
+            return self._hf[i]
+        depth = np.asarray(self.depths[i], dtype=np.float32)
+        mask = _as_mask(self.masks[i])
+        # dilate in the mask's own pixels by the output dilation scaled to that resolution
+        out_w = np.asarray(self.frames[i]).shape[1]
+        r = int(np.ceil(self.params.dilate * mask.shape[1] / out_w))
+        hf = self.renderer.heightfield(depth, self.cameras[i].K, np.asarray(self.frames[i]),
+                                       person=_dilate(mask, r), max_stretch=self.params.max_stretch)
+        self._hf[i] = hf
+        while len(self._hf) > self._hf_cache:
+            self._hf.popitem(last=False)[1].release()
+        return hf
+
+    # -- one frame ----------------------------------------------------------------------------------
+    def candidates(self, t: int) -> list[int]:
+        """Frames within the window, nearest first (ties: later frame first)."""
+        n, win = len(self.frames), self.params.window
+        out = []
+        for d in range(1, win + 1):
+            for s in (t + d, t - d):
+                if 0 <= s < n:
+                    out.append(s)
+        return out
+
+    def _predict_seen(self, points_world: np.ndarray, s: int) -> np.ndarray:
+        """(M,) bool: which world points source frame s sees (in view, not behind its depth, not a person)."""
+        prox = self._proxy(s)
+        cam = self.cameras[s]
+        uv, z = project(transform_points(cam.world_to_cam, points_world), prox.K)
+        h, w = prox.depth.shape
+        ui, vi = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
+        inside = (z > 0) & (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
+        seen = np.zeros(len(points_world), bool)
+        ui, vi = ui[inside], vi[inside]
+        # not occluded: the source's surface there is not clearly in front of the point
+        free = (prox.depth[vi, ui] > z[inside] * 0.85) & ~prox.person[vi, ui]
+        seen[np.flatnonzero(inside)[free]] = True
+        return seen
+
+    def remove(self, t: int) -> RemovedFrame:
+        """Remove the people of frame t."""
+        p = self.params
+        frame = np.asarray(self.frames[t])
+        H, W = frame.shape[:2]
+        hole = _dilate(_resize_mask(_as_mask(self.masks[t]), (W, H)), p.dilate)
+        fill_source = np.full((H, W), NOT_HOLE, np.int32)
+        if not hole.any():
+            return RemovedFrame(t, frame.copy(), hole, fill_source, ())
+        cam_t = self.cameras[t]
+        depth_t = np.asarray(self.depths[t], dtype=np.float32)
+        h, w = depth_t.shape
+        hole_w = _dilate(_resize_mask(hole, (w, h)), 1)
+        bg_w = background_depth_estimate(depth_t, hole_w)
+        K_out = scale_intrinsics(cam_t.K, W / w, H / h)
+        # the depth checks are tolerance tests, so a plain bilinear upsampling is enough here
+        person_z = cv2.resize(depth_t, (W, H), interpolation=cv2.INTER_LINEAR)
+        bg_z = cv2.resize(bg_w, (W, H), interpolation=cv2.INTER_LINEAR)
+
+        # sampled 3-D points of the hole (at the background estimate) for the visibility prediction
+        rng = np.random.default_rng(t)
+        hv, hu = np.nonzero(hole_w)
+        pick = rng.choice(len(hv), size=min(p.samples, len(hv)), replace=False)
+        hv, hu = hv[pick], hu[pick]
+        pts_cam = backproject(bg_w, cam_t.K)[hv, hu]
+        pts_world = transform_points(cam_t.cam_to_world, pts_cam)
+        # the same samples at output resolution, to read back what was actually filled
+        sv = np.clip(np.round((hv + 0.5) * H / h - 0.5).astype(int), 0, H - 1)
+        su = np.clip(np.round((hu + 0.5) * W / w - 0.5).astype(int), 0, W - 1)
+
+        out = frame.copy()
+        filled = np.zeros((H, W), bool)
+        n_hole = int(hole.sum())
+        sources: list[int] = []
+        unfilled = np.ones(len(pts_world), bool)
+        ring = _dilate(hole, 8) & ~hole
+        for s in self.candidates(t):
+            if len(sources) >= p.max_sources or (~filled & hole).sum() <= p.done_fraction * n_hole:
+                break
+            gain = (self._predict_seen(pts_world, s) & unfilled).mean() if len(unfilled) else 0.0
+            if gain < p.min_gain:
+                continue
+            r = self.renderer.render_heightfield(self._heightfield(s), relative_pose(self.cameras[s], cam_t),
+                                                 K_out, (W, H))
+            self.n_renders += 1
+            usable = r.valid & ~r.person
+            ok = (usable & hole & ~filled
+                  & (r.depth >= person_z * (1.0 - p.front_tolerance))
+                  & (r.depth >= bg_z * (1.0 - p.background_tolerance)))
+            if ok.any():
+                color = r.color
+                if p.color_match:
+                    color = _match_gain(color, frame, usable & ring & (np.abs(np.log(np.maximum(r.depth, 1e-6) / person_z)) < 0.05))
+                out[ok] = color[ok]
+                fill_source[ok] = s
+                filled |= ok
+                sources.append(s)
+            unfilled = (hole & ~filled)[sv, su]
+        rest = hole & ~filled
+        if rest.any():
+            # inpaint from the known pixels only: pixels of the hole are unknown, filled ones are known
+            out = cv2.inpaint(out, rest.astype(np.uint8), p.inpaint_radius, cv2.INPAINT_TELEA)
+            fill_source[rest] = INPAINTED
+        return RemovedFrame(t, out, hole, fill_source, tuple(sources))
+
+
+def _match_gain(color: np.ndarray, target: np.ndarray, pairs: np.ndarray, min_pixels: int = 50) -> np.ndarray:
+    """Scale `color` per channel so it matches `target` on the pixels `pairs` (same surface in both)."""
+    if pairs.sum() < min_pixels:
+        return color
+    a = color[pairs].astype(np.float64)
+    b = target[pairs].astype(np.float64)
+    gain = np.clip((b.mean(0) + 1.0) / (a.mean(0) + 1.0), 0.8, 1.25)
+    return np.clip(color * gain, 0, 255).astype(np.uint8)
+
+
+def remove_people(
+    renderer: Renderer,
+    frames: Sequence[np.ndarray],
+    depths: Sequence[np.ndarray],
+    cameras: Sequence[Camera],
+    masks: Sequence[np.ndarray],
+    params: RemovePeopleParams | None = None,
+    indices: Sequence[int] | None = None,
+    progress: Progress | None = None,
+) -> Iterator[RemovedFrame]:
+    """Yield a `RemovedFrame` for every index (default: all frames), in order. Shapes: see `PeopleRemover`."""
+    progress = progress or Progress(quiet=True)
+    indices = list(range(len(frames))) if indices is None else list(indices)
+    remover = PeopleRemover(renderer, frames, depths, cameras, masks, params)
+    try:
+        with progress.stage("remove-people", total=len(indices)) as tick:
+            for t in indices:
+                result = remover.remove(t)
+                tick.note(f"{len(result.sources)} sources, {100 * result.filled_fraction:.0f}% from frames")
+                tick.advance()
+                yield result
+    finally:
+        remover.close()
+
+
+def inpaint_only(frame: np.ndarray, mask: np.ndarray, dilate: int = 3, radius: int = 5) -> np.ndarray:
+    """The baseline: cv2.inpaint (Telea) of the dilated person mask of one frame (H, W, 3) uint8."""
+    H, W = frame.shape[:2]
+    hole = _dilate(_resize_mask(_as_mask(mask), (W, H)), dilate)
+    return cv2.inpaint(frame, hole.astype(np.uint8), radius, cv2.INPAINT_TELEA)
+
+
+def any_people(masks: Sequence[np.ndarray]) -> bool:
+    """Whether any frame's mask has a person pixel."""
+    return any(_as_mask(masks[i]).any() for i in range(len(masks)))

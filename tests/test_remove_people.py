@@ -1,0 +1,114 @@
+"""remove-people on the synthetic clip: ground-truth depth, cameras and masks; scored against the GT background."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mcfx.effects.remove_people import (
+    INPAINTED, NOT_HOLE, RemovePeopleParams, background_depth_estimate, fill_from_known, inpaint_only,
+    remove_people,
+)
+from mcfx.render import Renderer, create_context
+
+TARGETS = [4, 12, 19]
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    r = Renderer(create_context())
+    yield r
+    r.release()
+
+
+def psnr(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:
+    err = ((a.astype(np.float64) - b.astype(np.float64)) ** 2)[mask].mean()
+    return float(10 * np.log10(255.0**2 / max(err, 1e-12)))
+
+
+@pytest.fixture(scope="module")
+def removed(small_synth_clip, renderer):
+    clip = small_synth_clip
+    masks = clip.person_ids > 0
+    return list(remove_people(renderer, clip.frames, clip.depth, clip.cameras, masks, indices=TARGETS))
+
+
+def test_fill_from_known_is_smooth_and_keeps_known_values():
+    v, u = np.mgrid[0:40, 0:60].astype(np.float32)
+    values = 2.0 + 0.05 * u + 0.02 * v
+    known = np.ones_like(values, bool)
+    known[10:30, 20:45] = False
+    out = fill_from_known(np.where(known, values, 0.0), known)
+    np.testing.assert_array_equal(out[known], values[known])
+    assert np.abs(out - values)[~known].max() < 0.25 * np.ptp(values[~known])
+
+
+def test_background_estimate_behind_people(small_synth_clip):
+    clip = small_synth_clip
+    i = 12
+    hole = clip.person_ids[i] > 0
+    est = background_depth_estimate(clip.depth[i], hole)
+    ratio = est[hole] / clip.background_depth[i][hole]
+    assert np.median(np.abs(np.log(ratio))) < 0.05  # people stand in front of a wall/floor the fill recovers
+    assert (est[hole] >= clip.depth[i][hole] - 1e-5).all()
+
+
+def test_beats_inpainting_in_person_regions(small_synth_clip, removed):
+    clip = small_synth_clip
+    masks = clip.person_ids > 0
+    ours, base, filled = [], [], []
+    for res in removed:
+        t = res.index
+        hole = res.hole
+        assert hole.sum() > 100
+        np.testing.assert_array_equal(res.image[~hole], clip.frames[t][~hole])  # only the hole changes
+        ours.append(psnr(res.image, clip.background[t], hole))
+        base.append(psnr(inpaint_only(clip.frames[t], masks[t]), clip.background[t], hole))
+        filled.append(res.filled_fraction)
+    print(f"\nremove-people PSNR in person regions: ours {np.mean(ours):.2f} dB, cv2.inpaint {np.mean(base):.2f} dB; "
+          f"filled from other frames {np.mean(filled):.1%}")
+    assert np.mean(ours) > np.mean(base) + 2.0
+    assert min(o - b for o, b in zip(ours, base)) > 1.0
+    assert np.mean(filled) > 0.35
+
+
+def test_pixels_filled_from_frames_match_the_background(small_synth_clip, removed):
+    clip = small_synth_clip
+    for res in removed:
+        from_frames = res.fill_source >= 0
+        assert from_frames.sum() > 0
+        assert psnr(res.image, clip.background[res.index], from_frames) > 26.0
+
+
+def test_fill_source_map(removed):
+    for res in removed:
+        fs = res.fill_source
+        assert (fs[~res.hole] == NOT_HOLE).all()
+        assert ((fs[res.hole] >= 0) | (fs[res.hole] == INPAINTED)).all()
+        used = set(np.unique(fs[fs >= 0]).tolist())
+        assert used == set(res.sources) and res.index not in used
+        assert all(abs(s - res.index) <= 200 for s in used)
+
+
+def test_smaller_window_fills_less(small_synth_clip, renderer, removed):
+    clip = small_synth_clip
+    masks = clip.person_ids > 0
+    t = TARGETS[1]
+    narrow = next(remove_people(renderer, clip.frames, clip.depth, clip.cameras, masks,
+                                RemovePeopleParams(window=2), indices=[t]))
+    assert all(abs(s - t) <= 2 for s in narrow.sources)
+    assert narrow.filled_fraction < removed[1].filled_fraction
+
+
+def test_frame_without_people_is_unchanged(small_synth_clip, renderer):
+    clip = small_synth_clip
+    masks = np.zeros(clip.person_ids.shape, bool)
+    res = next(remove_people(renderer, clip.frames, clip.depth, clip.cameras, masks, indices=[3]))
+    np.testing.assert_array_equal(res.image, clip.frames[3])
+    assert res.hole_pixels == 0 and res.filled_fraction == 1.0 and res.sources == ()
+
+
+def test_mismatched_inputs_raise(small_synth_clip, renderer):
+    clip = small_synth_clip
+    with pytest.raises(ValueError):
+        next(remove_people(renderer, clip.frames, clip.depth[:-1], clip.cameras, clip.person_ids > 0))
