@@ -1,0 +1,211 @@
+"""insert: mesh loading, ground plane, anchoring, and occlusion by people with ground-truth depth."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mcfx.effects.insert import (
+    InsertParams, MeshData, Plane, anchor_from_depth, anchor_on_plane, camera_up, composite_frame,
+    contact_shadow, default_light, fit_ground_plane, ground_points_from_depth, insert_object, load_mesh,
+    place_object, transform_mesh,
+)
+from mcfx.errors import McfxError
+from mcfx.geometry import project, transform_points
+from mcfx.render import Renderer, create_context
+
+MESHES = Path(__file__).resolve().parents[1] / "examples" / "meshes"
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    r = Renderer(create_context())
+    yield r
+    r.release()
+
+
+def sphere(radius=0.5, color=(1.0, 0.0, 0.0, 1.0)) -> MeshData:
+    import trimesh
+
+    from mcfx.render import mesh_data_from_trimesh
+
+    return mesh_data_from_trimesh(trimesh.creation.icosphere(subdivisions=3, radius=radius), default_color=color)
+
+
+# -- loading ------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", ["cone_hat.glb", "gift_box.glb", "snowman.glb", "torus.ply"])
+def test_example_meshes_load_y_up(name):
+    mesh = load_mesh(MESHES / name)
+    assert len(mesh.faces) > 100
+    lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
+    assert abs(lo[1]) < 0.02  # standing on y = 0
+    assert (mesh.colors[:, :3].std(0) > 0).any() or mesh.colors[0, :3].max() > 0.5  # coloured, not default grey
+
+
+def test_bad_meshes(tmp_path):
+    with pytest.raises(McfxError, match="does not exist"):
+        load_mesh(tmp_path / "missing.glb")
+    garbage = tmp_path / "garbage.glb"
+    garbage.write_bytes(b"this is not a mesh at all" * 10)
+    with pytest.raises(McfxError, match="cannot read mesh|no triangles"):
+        load_mesh(garbage)
+    empty = tmp_path / "empty.ply"
+    empty.write_text("ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\n"
+                     "property float z\nelement face 0\nproperty list uchar int vertex_indices\nend_header\n")
+    with pytest.raises(McfxError, match="no triangles|cannot read"):
+        load_mesh(empty)
+    other = tmp_path / "mesh.txt"
+    other.write_text("hello")
+    with pytest.raises(McfxError, match="unsupported"):
+        load_mesh(other)
+
+
+# -- geometry -----------------------------------------------------------------------------------------
+
+def test_ground_plane_matches_the_synthetic_floor(small_synth_clip):
+    clip = small_synth_clip
+    masks = clip.person_ids > 0
+    pts = ground_points_from_depth(clip.depth, clip.cameras, masks)
+    up = np.mean([camera_up(c) for c in clip.cameras], axis=0)
+    plane = fit_ground_plane(pts, up)
+    assert plane is not None
+    n_true, d_true = clip.floor_plane[:3], clip.floor_plane[3]  # n.X + d = 0
+    sign = np.sign(plane.normal @ n_true)
+    assert abs(plane.normal @ n_true) > 0.999
+    assert abs(plane.offset - sign * -d_true) < 0.02
+
+
+def test_anchor_errors():
+    from mcfx.geometry import Camera
+
+    K = np.array([[100.0, 0, 31.5], [0, 100.0, 23.5], [0, 0, 1]])
+    cam = Camera(K, np.eye(4))
+    depth = np.full((48, 64), 3.0, np.float32)
+    depth[10:20, 10:20] = 0.0
+    p = anchor_from_depth(depth, cam, 40.0, 30.0)
+    np.testing.assert_allclose(project(p[None], K)[0][0], [40.0, 30.0], atol=1e-9)
+    assert abs(p[2] - 3.0) < 1e-9
+    with pytest.raises(McfxError, match="outside"):
+        anchor_from_depth(depth, cam, 64.5, 3.0)
+    with pytest.raises(McfxError, match="invalid"):
+        anchor_from_depth(depth, cam, 15.0, 15.0)
+    floor = Plane(np.array([0.0, -1.0, 0.0]), -1.0)  # y = 1 (OpenCV y down: one unit below the camera)
+    q = anchor_on_plane(cam, 31.5, 40.0, floor)
+    assert abs(q[1] - 1.0) < 1e-9
+    with pytest.raises(McfxError, match="ground plane"):
+        anchor_on_plane(cam, 31.5, 5.0, floor)  # above the horizon
+
+
+def test_place_object_puts_base_at_anchor_with_size():
+    mesh = load_mesh(MESHES / "cone_hat.glb")
+    anchor = np.array([1.0, 2.0, 3.0])
+    up = np.array([0.0, 0.0, 1.0])
+    pl = place_object(mesh, anchor, up, facing=np.array([1.0, 0, 0]), size=2.0, yaw_deg=30)
+    v = transform_mesh(mesh, pl.object_to_world).vertices
+    assert abs((v @ up).min() - anchor @ up) < 1e-9
+    assert abs(np.ptp(v @ up) - 2.0 * np.ptp(mesh.vertices[:, 1]) / np.ptp(mesh.vertices, axis=0).max()) < 1e-9
+    centre = (v.min(0) + v.max(0)) / 2
+    assert np.linalg.norm((centre - anchor)[:2]) < 0.05
+
+
+# -- rendering with occlusion -------------------------------------------------------------------------
+
+def _person_pixel(clip, t):
+    ids = clip.person_ids[t]
+    v, u = np.nonzero(ids == np.bincount(ids[ids > 0]).argmax())
+    return float(np.median(u)), float(np.median(v))
+
+
+def test_object_behind_a_person_is_hidden_by_the_person(small_synth_clip, renderer):
+    clip = small_synth_clip
+    t = 12
+    cam = clip.cameras[t]
+    u, v = _person_pixel(clip, t)
+    z_person = clip.depth[t][int(v), int(u)]
+    z_bg = clip.background_depth[t][int(v), int(u)]
+    assert z_bg > z_person + 0.8
+    # a sphere between the person and the wall, centred on the person's pixel ray
+    radius = 0.25
+    z_mid = 0.5 * (z_person + z_bg)
+    centre_cam = np.linalg.solve(cam.K, [u, v, 1.0]) * z_mid
+    centre = transform_points(cam.cam_to_world, centre_cam)
+    up = camera_up(cam)
+    obj_mesh = sphere(radius)
+    pl = place_object(obj_mesh, centre - up * radius, up, cam.center - centre, size=2 * radius)
+    obj = transform_mesh(obj_mesh, pl.object_to_world)
+    frame = clip.frames[t]
+    light = default_light(up, cam)
+    out, cov = composite_frame(renderer, frame, clip.depth[t], cam, obj, None, light, InsertParams(supersample=1))
+    alone = renderer.render_mesh(obj, cam.world_to_cam, cam.K, (clip.width, clip.height))
+    person = clip.person_ids[t] > 0
+    behind = alone.mask & person
+    visible = alone.mask & ~person & (alone.depth < clip.depth[t])
+    assert behind.sum() > 50 and visible.sum() > 50
+    np.testing.assert_array_equal(out[behind], frame[behind])  # the person stays in front
+    diff = np.abs(out.astype(int) - frame.astype(int)).sum(-1)
+    assert (diff[visible] > 0).mean() > 0.98
+    assert (out[visible][:, 0].astype(int) - out[visible][:, 1] > 30).mean() > 0.95  # the red sphere shows
+    assert (cov[behind] == 0).all() and (cov[visible] == 1).all()
+
+
+def test_object_stays_fixed_in_the_world(small_synth_clip, renderer):
+    """Anchored at a floor pixel of frame 0 with GT depth: in every frame, the rendered object sits where the
+    GT camera projects it, and the anchor lies on the surface the GT depth shows there."""
+    clip = small_synth_clip
+    cam0 = clip.cameras[0]
+    x, y = 0.3 * clip.width, 0.85 * clip.height
+    anchor = anchor_from_depth(clip.depth[0], cam0, x, y)
+    up = clip.floor_plane[:3] * np.sign(clip.floor_plane[:3] @ camera_up(cam0))
+    radius = 0.1
+    obj_mesh = sphere(radius)
+    pl = place_object(obj_mesh, anchor, up, cam0.center - anchor, size=2 * radius)
+    obj = transform_mesh(obj_mesh, pl.object_to_world)
+    centre = anchor + up * radius
+    far = np.full(clip.depth.shape[1:], 1e6, np.float32)  # no occlusion: measure placement only
+    errors, surface = [], []
+    for i, image in enumerate(insert_object(renderer, np.zeros_like(clip.frames), [far] * clip.n_frames,
+                                            clip.cameras, obj_mesh, pl, None, InsertParams(supersample=1))):
+        mask = image.sum(-1) > 0
+        assert mask.sum() > 10
+        vv, uu = np.nonzero(mask)
+        cam = clip.cameras[i]
+        (pu, pv), _ = project(transform_points(cam.world_to_cam, centre), cam.K)
+        errors.append(np.hypot(uu.mean() - pu, vv.mean() - pv))
+        anchor_cam = transform_points(cam.world_to_cam, anchor)
+        (au, av), az = project(anchor_cam, cam.K)
+        iu, iv = int(round(au)), int(round(av))
+        if 0 <= iu < clip.width and 0 <= iv < clip.height and clip.person_ids[i][iv, iu] == 0:
+            surface.append(abs(clip.depth[i][iv, iu] / az - 1))
+    del obj
+    print(f"\ninsert: projected object centre vs rendered centroid, max {max(errors):.2f} px")
+    assert max(errors) < 1.5
+    assert len(surface) > clip.n_frames // 2 and np.median(surface) < 0.01
+
+
+def test_contact_shadow_darkens_the_ground_under_the_object(small_synth_clip, renderer):
+    clip = small_synth_clip
+    t = 0
+    cam = clip.cameras[t]
+    x, y = 0.3 * clip.width, 0.85 * clip.height
+    anchor = anchor_from_depth(clip.depth[t], cam, x, y)
+    up = clip.floor_plane[:3] * np.sign(clip.floor_plane[:3] @ camera_up(cam))
+    plane = Plane(up, float(up @ anchor))
+    mesh = load_mesh(MESHES / "gift_box.glb")
+    pl = place_object(mesh, anchor, up, cam.center - anchor, size=0.4)
+    obj = transform_mesh(mesh, pl.object_to_world)
+    shadow = contact_shadow(obj, plane)
+    light = default_light(up, cam)
+    with_shadow, cov = composite_frame(renderer, clip.frames[t], clip.depth[t], cam, obj, shadow, light, InsertParams())
+    without, _ = composite_frame(renderer, clip.frames[t], clip.depth[t], cam, obj, None, light, InsertParams())
+    ground = cov == 0
+    darker = without.astype(int).sum(-1) - with_shadow.astype(int).sum(-1)
+    assert (darker[ground] >= 0).all()
+    assert (darker[ground] > 10).sum() > 20  # a visible shadow around the base
+    # the shadow stays local: far from the object nothing changes
+    vv, uu = np.nonzero(cov > 0)
+    far = np.ones_like(ground)
+    far[max(0, vv.min() - 25) : vv.max() + 25, max(0, uu.min() - 40) : uu.max() + 40] = False
+    assert (darker[far] == 0).all()
