@@ -1,0 +1,48 @@
+"""Shared fixtures: generated synthetic clips (cached on disk between runs) and the shared data folder."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from mcfx.synth import SceneConfig, SynthClip, generate_clip
+
+CACHE_DIR = Path(__file__).resolve().parent / ".cache"
+
+SYNTH_CONFIG = SceneConfig(n_frames=60, width=512, height=288, seed=0, n_people=2, static_people=0)
+SMALL_SYNTH_CONFIG = SceneConfig(n_frames=24, width=256, height=144, seed=0, n_people=2, static_people=0)
+
+
+def cached_clip(config: SceneConfig) -> SynthClip:
+    """Generate a clip once and keep it under tests/.cache/, keyed by the config (and generator version)."""
+    path = CACHE_DIR / f"synth-{config.key()}.npz"
+    if path.exists():
+        try:
+            return SynthClip.load(path)
+        except Exception:  # a truncated or stale file: regenerate it
+            path.unlink(missing_ok=True)
+    clip = generate_clip(config)
+    clip.save(path)
+    return clip
+
+
+@pytest.fixture(scope="session")
+def synth_clip() -> SynthClip:
+    """60 frames, 512x288, two walking people, hand-held camera, seed 0."""
+    return cached_clip(SYNTH_CONFIG)
+
+
+@pytest.fixture(scope="session")
+def small_synth_clip() -> SynthClip:
+    """24 frames, 256x144, two walking people, hand-held camera, seed 0 (for quick tests)."""
+    return cached_clip(SMALL_SYNTH_CONFIG)
+
+
+@pytest.fixture(scope="session")
+def shared_dir() -> Path:
+    """The project's shared data folder (the repository's sibling ../shared); skips when absent."""
+    path = Path(__file__).resolve().parents[2] / "shared"
+    if not path.is_dir():
+        pytest.skip(f"shared data folder not found at {path}")
+    return path
