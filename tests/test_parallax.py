@@ -18,6 +18,7 @@ from mcfx.parallax import (
     ParallaxParams,
     SourceView,
     angle_confidence,
+    combine_pairs,
     edge_confidence,
     epipolar_confidence,
     frame_parallax,
@@ -219,3 +220,81 @@ def test_frame_parallax_on_rendered_plane_with_dis_flow():
     assert res.confidence[ok].min() >= 0.25 and (res.confidence[~ok] == 0).all()
     npz = res.to_npz_dict()
     assert npz["depth"].dtype == np.float32 and npz["sources"].tolist() == [3]
+
+
+# --- ground truth from the synthetic generator (GT cameras, so no dependence on SfM) -----------------------
+
+REFS = (12, 24, 36, 48)
+OFFSETS = (5, -5, 10)
+
+
+@pytest.fixture(scope="module")
+def synth_results(synth_clip):
+    """Per reference frame: (index, fused result without person masks, best single-source static coverage)."""
+    clip = synth_clip
+    n = len(clip.frames)
+    params = ParallaxParams()
+    backend = DISFlow(params.flow_preset)
+    out = []
+    for r in REFS:
+        srcs = [r + o for o in OFFSETS if 0 <= r + o < n]
+        pairs = [pair_parallax(clip.cameras[r], clip.cameras[s], backend.flow(clip.frames[r], clip.frames[s]),
+                               backend.flow(clip.frames[s], clip.frames[r]), params) for s in srcs]
+        static = clip.person_ids[r] == 0
+        single = max(((p.confidence >= params.min_confidence) & (p.depth > 0))[static].mean() for p in pairs)
+        out.append((r, combine_pairs(pairs, srcs, None, params), single))
+    return out
+
+
+def _static_errors(clip, results):
+    pred, gt, conf = [], [], []
+    for r, res, _ in results:
+        ok = (res.depth > 0) & (clip.person_ids[r] == 0)
+        pred.append(res.depth[ok])
+        gt.append(clip.depth[r][ok])
+        conf.append(res.confidence[ok])
+    pred, gt, conf = map(np.concatenate, (pred, gt, conf))
+    scale = np.median(gt / pred)  # one scale for the whole clip
+    return np.abs(pred * scale / gt - 1), conf, scale
+
+
+def test_static_depth_accuracy_and_coverage(synth_clip, synth_results):
+    err, conf, scale = _static_errors(synth_clip, synth_results)
+    assert abs(scale - 1) < 0.01  # GT cameras: D_pp is already in scene units
+    assert conf.min() >= 0.25
+    assert np.median(err) < 0.02
+    assert np.percentile(err, 90) < 0.08
+    fused = np.mean([(res.depth > 0)[synth_clip.person_ids[r] == 0].mean() for r, res, _ in synth_results])
+    single = np.mean([single for _, _, single in synth_results])
+    print(f"static coverage: fused {fused:.1%}, best single source {single:.1%}")
+    assert fused > 0.8
+    assert fused > single + 0.03  # fusion fills holes (epipole, occlusions, out-of-view)
+
+
+def test_confidence_is_informative(synth_clip, synth_results):
+    err, conf, _ = _static_errors(synth_clip, synth_results)
+    high, low = err[conf >= 0.75], err[conf < 0.5]
+    assert len(high) > 1000 and len(low) > 100
+    assert np.median(high) < 0.6 * np.median(low)
+    assert np.percentile(high, 90) < 0.6 * np.percentile(low, 90)
+
+
+def test_moving_people_have_low_confidence_before_masks(synth_clip, synth_results):
+    assert synth_clip.person_moving.all()
+    conf = np.concatenate([res.confidence_unmasked[synth_clip.person_ids[r] > 0] for r, res, _ in synth_results])
+    assert conf.size > 1000
+    assert (conf < 0.25).mean() > 0.75
+    # ... and they break the epipolar constraint much more than the static scene does.
+    c_ep_people = np.concatenate([res.epipolar_confidence[synth_clip.person_ids[r] > 0] for r, res, _ in synth_results])
+    c_ep_static = np.concatenate([res.epipolar_confidence[synth_clip.person_ids[r] == 0] for r, res, _ in synth_results])
+    assert np.median(c_ep_people) < 0.5 < np.median(c_ep_static)
+
+
+def test_human_mask_invalidates_people(synth_clip):
+    clip = synth_clip
+    r = 30
+    human = clip.person_ids[r] > 0
+    res = frame_parallax(clip.frames[r], clip.cameras[r], [SourceView(r + 6, clip.frames[r + 6], clip.cameras[r + 6])],
+                         human, DISFlow("medium"))
+    assert (res.depth[human] == 0).all() and (res.confidence[human] == 0).all()
+    assert res.coverage == pytest.approx((res.depth[~human] > 0).mean())
