@@ -183,3 +183,40 @@ class TestEyeViewsOnPlanes:
                                  layout="hsbs", stats=stats))
         assert len(out) == 4 and out[0].shape == (108, 192, 3) and len(stats) == 4
         assert all(s.own > 0.9 for s in stats)
+
+
+@pytest.mark.slow
+def test_right_eye_on_synthetic_clip_vs_ground_truth(small_synth_clip):
+    """Right eye of the rendered room with walking people vs the generator's render from the shifted camera."""
+    from mcfx.effects.stereo import BASELINE_FRACTION, clip_depth_stats
+
+    clip = small_synth_clip
+    n, h, w = clip.depth.shape
+    size = (w, h)
+    view_clip = ArrayClip(clip.frames, clip.depth, clip.cameras, clip.person_ids > 0)
+    median = clip_depth_stats(list(clip.depth))
+    frames = [n // 4, n // 2, 3 * n // 4]
+    eyes = {i: eye_cameras(clip.cameras[i], BASELINE_FRACTION * median, median)[1] for i in frames}
+    # Ground truth first: the generator and our renderer each hold a GL context; do not interleave them.
+    gts = {i: clip.render(eyes[i].K, eyes[i].world_to_cam, i, people=True) for i in frames}
+    clip.close()
+    ours, own_only, naive, holes_ours, holes_own = [], [], [], [], []
+    with EyeRenderer(view_clip) as er:
+        for i in frames:
+            eye, (gt, _, gt_ids) = eyes[i], gts[i]
+            view = er.render(i, eye, size)
+            plain = er.render(i, eye, size, fill=False)
+            warped, _ = naive_forward_warp(clip.frames[i], clip.depth[i], clip.cameras[i].K,
+                                           relative_pose(clip.cameras[i], eye), eye.K)
+            ours.append(psnr(view.rgb, gt))
+            own_only.append(psnr(plain.rgb, gt))
+            naive.append(psnr(warped, gt))
+            unseen = ~view.own & (gt_ids == 0)  # background the frame itself did not see
+            holes_ours.append(psnr(view.rgb[unseen], gt[unseen]))
+            holes_own.append(psnr(plain.rgb[unseen], gt[unseen]))
+    print(f"synthetic right eye PSNR: ours {np.mean(ours):.2f} dB, own frame + inpaint {np.mean(own_only):.2f}, "
+          f"naive warp {np.mean(naive):.2f}; unseen background: ours {np.mean(holes_ours):.2f}, "
+          f"inpaint only {np.mean(holes_own):.2f}")
+    assert np.mean(ours) > 28.0
+    assert np.mean(ours) > np.mean(naive) + 5.0
+    assert np.mean(holes_ours) > np.mean(holes_own) + 2.0  # other frames beat inpainting where the frame saw nothing

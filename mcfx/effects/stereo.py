@@ -183,10 +183,11 @@ class EyeRenderer:
         self._cache_size = cache_size
 
     def close(self) -> None:
-        for hf in self._cache.values():
-            hf.release()
-        self._cache.clear()
-        self.renderer.release()
+        with self._ctx:
+            for hf in self._cache.values():
+                hf.release()
+            self._cache.clear()
+            self.renderer.release()
         if self._own_ctx:
             self._ctx.release()
 
@@ -212,6 +213,41 @@ class EyeRenderer:
             old.release()
         return hf
 
+    def _foreground_side(self, i: int, base, eye: Camera) -> np.ndarray:
+        """Pixels of edge-spanning ("stretched") triangles that are really the foreground surface, (H, W) bool.
+
+        A surface extends half a pixel beyond its last pixel centre, but a stretched triangle has dropped
+        that half pixel along with the gap. A sheet pixel belongs to the foreground when, placed on the
+        foreground surface (the nearest corner of its source cell, at that corner's depth), it maps back
+        within half a source pixel of that corner.
+        """
+        out = np.zeros(base.stretched.shape, bool)
+        if not base.stretched.any():
+            return out
+        d = self.clip.depth(i)
+        src = self.clip.camera(i)
+        h, w = d.shape
+        ys, xs = np.nonzero(base.stretched)
+        uv = base.source_uv[ys, xs].astype(np.float64)
+        u0 = np.clip(np.floor(uv[:, 0]).astype(np.int64), 0, w - 1)
+        v0 = np.clip(np.floor(uv[:, 1]).astype(np.int64), 0, h - 1)
+        corners = [(np.minimum(u0 + a, w - 1), np.minimum(v0 + b, h - 1)) for a in (0, 1) for b in (0, 1)]
+        zc = np.stack([d[cv, cu] for cu, cv in corners], 1)
+        k = np.argmin(zc, axis=1)
+        pu = np.choose(k, [c[0] for c in corners]).astype(np.float64)
+        pv = np.choose(k, [c[1] for c in corners]).astype(np.float64)
+        zp = zc[np.arange(len(k)), k].astype(np.float64)
+        Ks = src.K
+        p_src = np.stack([(pu - Ks[0, 2]) / Ks[0, 0] * zp, (pv - Ks[1, 2]) / Ks[1, 1] * zp, zp], 1)
+        to_eye = relative_pose(src, eye)
+        z_eye = transform_points(to_eye, p_src)[:, 2]
+        Ke = eye.K
+        q_eye = np.stack([(xs - Ke[0, 2]) / Ke[0, 0] * z_eye, (ys - Ke[1, 2]) / Ke[1, 1] * z_eye, z_eye], 1)
+        back, _ = project(transform_points(np.linalg.inv(to_eye), q_eye), Ks)
+        fg = (np.abs(back[:, 0] - pu) <= 0.5) & (np.abs(back[:, 1] - pv) <= 0.5)
+        out[ys[fg], xs[fg]] = True
+        return out
+
     def output_camera(self, cam: Camera, size: tuple[int, int]) -> Camera:
         """A working-resolution camera re-expressed at the output size (W, H)."""
         depth_h, depth_w = self.clip.depth(0).shape
@@ -220,11 +256,17 @@ class EyeRenderer:
 
     def render(self, i: int, eye: Camera, size: tuple[int, int], fill: bool = True) -> EyeView:
         """Frame i seen from `eye` (a camera with K at the output size (W, H))."""
+        # Make our GL context current: another context in the process (e.g. the synthetic-scene
+        # renderer) may have been used since.
+        with self._ctx:
+            return self._render(i, eye, size, fill)
+
+    def _render(self, i: int, eye: Camera, size: tuple[int, int], fill: bool) -> EyeView:
         src_cam = self.clip.camera(i)
         base = self.renderer.render_heightfield(self._heightfield(i, True), relative_pose(src_cam, eye), eye.K, size)
         rgb = base.color.copy()
-        depth = np.where(base.valid, base.depth, 0.0).astype(np.float32)
-        own = base.valid.copy()
+        own = base.valid | self._foreground_side(i, base, eye)
+        depth = np.where(own, base.depth, 0.0).astype(np.float32)
         hole = ~own
         # A gap opens *behind* a foreground edge: a fill must be at least as far as the rubber sheet
         # spanning the gap in this frame's own render.
