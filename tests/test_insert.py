@@ -209,3 +209,55 @@ def test_contact_shadow_darkens_the_ground_under_the_object(small_synth_clip, re
     far = np.ones_like(ground)
     far[max(0, vv.min() - 25) : vv.max() + 25, max(0, uu.min() - 40) : uu.max() + 40] = False
     assert (darker[far] == 0).all()
+
+
+# -- the command ----------------------------------------------------------------------------------------
+
+@pytest.mark.slow
+def test_command_end_to_end_and_bad_input(small_synth_clip, tmp_path):
+    import json
+
+    from click.testing import CliRunner
+
+    from mcfx.cli import main
+    from mcfx.video import probe, read_frames
+    from tests.test_remove_people import make_gt_workspace
+
+    clip = small_synth_clip
+    video, ws = make_gt_workspace(clip, tmp_path)
+    out = tmp_path / "out.mp4"
+    runner = CliRunner()
+    x, y = int(0.3 * clip.width), int(0.85 * clip.height)
+    args = ["insert", str(ws.path), "--mesh", str(MESHES / "gift_box.glb"), "-o", str(out), "--quiet"]
+    res = runner.invoke(main, args + ["--at", f"0:{x},{y}", "--scale", "0.1", "--json"])
+    assert res.exit_code == 0, res.output
+    summary = json.loads(res.stdout)
+    anchor = np.array(summary["anchor_world"])
+    expected = anchor_from_depth(clip.depth[0], clip.cameras[0], x, y)
+    assert np.linalg.norm(anchor - expected) < 1e-6
+    info = probe(out)
+    assert (info.width, info.height, info.n_frames) == (clip.width, clip.height, clip.n_frames)
+    frames = np.stack(list(read_frames(out)))
+    changed = np.abs(frames.astype(int) - clip.frames.astype(int)).sum(-1) > 60
+    for i in (0, clip.n_frames - 1):  # the object shows near the anchor's projection in every frame
+        (u, v), _ = project(transform_points(clip.cameras[i].world_to_cam, anchor), clip.K)
+        vv, uu = np.nonzero(changed[i])
+        assert len(vv) > 20 and abs(np.median(uu) - u) < 8 and np.median(vv) < v + 2
+    # bad input: each one clear line, no output written
+    bad = tmp_path / "bad.mp4"
+    cases = [
+        (["--at", f"0:{clip.width + 5},10"], "outside"),
+        (["--at", "0:abc"], "FRAME:X,Y"),
+        (["--at", f"{clip.n_frames}:10,10"], "outside the clip"),
+    ]
+    for extra, message in cases:
+        res = runner.invoke(main, ["insert", str(ws.path), "--mesh", str(MESHES / "torus.ply"), "-o", str(bad),
+                                   "--quiet"] + extra)
+        assert res.exit_code != 0 and message in res.output, (extra, res.output)
+    garbage = tmp_path / "bad.glb"
+    garbage.write_bytes(b"\x00garbage" * 20)
+    res = runner.invoke(main, ["insert", str(ws.path), "--mesh", str(garbage), "-o", str(bad), "--quiet"])
+    assert res.exit_code != 0 and "mesh" in res.output
+    assert not bad.exists()
+    res = runner.invoke(main, args)  # exists
+    assert res.exit_code != 0 and "already exists" in res.output

@@ -112,3 +112,77 @@ def test_mismatched_inputs_raise(small_synth_clip, renderer):
     clip = small_synth_clip
     with pytest.raises(ValueError):
         next(remove_people(renderer, clip.frames, clip.depth[:-1], clip.cameras, clip.person_ids > 0))
+
+
+# -- the command, on a workspace holding the synthetic clip's ground truth -----------------------------
+
+def make_gt_workspace(clip, folder, people: bool = True):
+    """A workspace in the public layout (cameras.json, depth/, people/) filled with the clip's ground truth."""
+    from mcfx.workspace import Workspace, atomic_save_npy, atomic_write_image, atomic_write_json
+
+    video = clip.write_video(folder / "clip.mp4")
+    ws = Workspace.open(video, folder / "clip.mcfx")
+    assert ws.working_size == (clip.width, clip.height)
+    atomic_write_json(ws.path / "cameras.json", {
+        "width": clip.width, "height": clip.height, "fps": clip.fps,
+        "frames": [{"index": i, "K": clip.K.tolist(), "world_to_cam": clip.world_to_cam[i].tolist(), "registered": True}
+                   for i in range(clip.n_frames)]})
+    for i in range(clip.n_frames):
+        atomic_save_npy(ws.depth_path(i), clip.depth[i].astype(np.float32))
+        mask = (clip.person_ids[i] > 0) if people else np.zeros(clip.person_ids[i].shape, bool)
+        atomic_write_image(ws.people_path(i), mask.astype(np.uint8) * 255)
+    return video, ws
+
+
+@pytest.mark.slow
+def test_command_end_to_end(small_synth_clip, tmp_path):
+    from click.testing import CliRunner
+
+    from mcfx.cli import main
+    from mcfx.video import probe, read_frames
+
+    clip = small_synth_clip
+    video, ws = make_gt_workspace(clip, tmp_path)
+    out = tmp_path / "out.mp4"
+    export = tmp_path / "plates"
+    runner = CliRunner()
+    res = runner.invoke(main, ["remove-people", str(video), "-o", str(out), "--workspace", str(ws.path),
+                               "--export", str(export), "--quiet", "--json"])
+    assert res.exit_code == 0, res.output
+    import json
+
+    summary = json.loads(res.stdout)
+    assert summary["frames"] == clip.n_frames and 0.3 < summary["filled_from_frames"] <= 1.0
+    info = probe(out)
+    assert (info.width, info.height, info.n_frames) == (clip.width, clip.height, clip.n_frames)
+    assert abs(info.fps - clip.fps) < 0.01
+    frames = np.stack(list(read_frames(out)))
+    masks = clip.person_ids > 0
+    hole_err = np.abs(frames.astype(int) - clip.background.astype(int))[masks].mean()
+    person_err = np.abs(clip.frames.astype(int) - clip.background.astype(int))[masks].mean()
+    assert hole_err < 0.4 * person_err  # the people are gone
+    assert len(list((export / "clean").glob("*.png"))) == clip.n_frames
+    import cv2
+
+    fill = cv2.imread(str(export / "fill" / "00012.png"), cv2.IMREAD_UNCHANGED)
+    assert fill.dtype == np.uint16 and (fill > 0).sum() > 0
+    # no silent overwrite
+    res = runner.invoke(main, ["remove-people", str(ws.path), "-o", str(out), "--quiet"])
+    assert res.exit_code != 0 and "already exists" in res.output
+
+
+def test_command_without_people(small_synth_clip, tmp_path):
+    from click.testing import CliRunner
+
+    from mcfx.cli import main
+
+    clip = small_synth_clip
+    video, ws = make_gt_workspace(clip, tmp_path, people=False)
+    out = tmp_path / "out.mp4"
+    runner = CliRunner()
+    res = runner.invoke(main, ["remove-people", str(ws.path), "-o", str(out), "--quiet"])
+    assert res.exit_code != 0 and "no people" in res.output and "--allow-empty" in res.output
+    assert not out.exists()
+    res = runner.invoke(main, ["remove-people", str(ws.path), "-o", str(out), "--quiet", "--allow-empty"])
+    assert res.exit_code == 0, res.output
+    assert out.exists()

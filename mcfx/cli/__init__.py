@@ -16,6 +16,8 @@ from mcfx import __version__
 COMMANDS: dict[str, tuple[str, str]] = {
     # name: (module:function, one-line help shown by `mcfx --help`)
     "defocus": ("mcfx.cli.defocus:defocus_command", "Synthetic depth of field: thin-lens bokeh, rack focus on a person or point."),
+    "remove-people": ("mcfx.cli.remove_people:remove_people_command", "Remove people; fill with what other frames saw behind them."),
+    "insert": ("mcfx.cli.insert:insert_command", "Insert a 3-D mesh into the scene, occluded by people in front."),
     "stereo": ("mcfx.cli.stereo:stereo_command", "Mono-to-stereo (SBS, top-bottom, anaglyph) from depth and cameras."),
     "people": ("mcfx.cli.people:people_command", "Person masks and keypoints per frame (learned, mattes, motion)."),
     "parallax": ("mcfx.cli.parallax:parallax_command", "Depth from motion parallax (D_pp) and confidence per frame."),

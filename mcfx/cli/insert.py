@@ -1,0 +1,120 @@
+"""`mcfx insert CLIP --mesh object.glb -o out.mp4`: a 3-D object placed in the scene, occluded by what is in front."""
+
+from __future__ import annotations
+
+import re
+
+import click
+import numpy as np
+
+from mcfx.cli.common import emit, fps_option, make_progress
+from mcfx.cli.remove_people import check_output, open_effect_workspace, workspace_sequences
+from mcfx.errors import McfxError
+
+
+def parse_at(text: str | None) -> tuple[int, float, float] | None:
+    """'FRAME:X,Y' -> (frame, x, y) in source-resolution pixels."""
+    if text is None:
+        return None
+    m = re.fullmatch(r"\s*(\d+)\s*:\s*(-?[\d.]+)\s*,\s*(-?[\d.]+)\s*", text)
+    if m is None:
+        raise McfxError(f"--at {text!r} is not FRAME:X,Y", "e.g. --at 0:420,380 (pixel of frame 0, source resolution)")
+    return int(m.group(1)), float(m.group(2)), float(m.group(3))
+
+
+def parse_rotation(text: str) -> tuple[float, float, float]:
+    parts = [p for p in text.split(",") if p.strip()]
+    try:
+        vals = [float(p) for p in parts]
+    except ValueError:
+        vals = []
+    if not 1 <= len(vals) <= 3:
+        raise McfxError(f"--rotate {text!r} is not YAW[,PITCH[,ROLL]] in degrees", "e.g. --rotate 30 or --rotate 30,0,10")
+    return tuple(vals + [0.0] * (3 - len(vals)))
+
+
+@click.command("insert")
+@click.argument("clip", type=click.Path(path_type=str))
+@click.option("--mesh", "mesh_path", required=True, type=click.Path(path_type=str),
+              help="Object to insert: .glb, .gltf, .obj, .ply (examples/meshes/ has a few).")
+@click.option("-o", "--output", required=True, type=click.Path(path_type=str), help="Output video (.mp4).")
+@click.option("--workspace", default=None, type=click.Path(path_type=str),
+              help="Workspace folder (default: <clip stem>.mcfx/ beside the clip).")
+@fps_option
+@click.option("--at", "at", default=None,
+              help="Anchor pixel FRAME:X,Y (source resolution). Default: frame 0, centre, 80% down, on the ground.")
+@click.option("--anchor", type=click.Choice(["depth", "ground"]), default=None,
+              help="Anchor at the pixel's depth, or where its ray meets the fitted ground plane "
+                   "(default: depth with --at, ground without).")
+@click.option("--scale", type=float, default=0.15, show_default=True, help="Object size (its longest side).")
+@click.option("--scale-mode", type=click.Choice(["depth", "scene"]), default="depth", show_default=True,
+              help="depth: --scale times the anchor's distance from the camera; scene: in scene units.")
+@click.option("--rotate", default="0", show_default=True, help="YAW[,PITCH[,ROLL]] in degrees (yaw about up).")
+@click.option("--mesh-up", type=click.Choice(["y", "z"]), default="y", show_default=True,
+              help="The mesh file's up axis (glTF: y).")
+@click.option("--no-shadow", is_flag=True, help="No contact shadow.")
+@click.option("--overwrite", is_flag=True, help="Replace an existing output.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress on stderr.")
+@click.option("--json", "as_json", is_flag=True, help="Print a machine-readable summary on stdout.")
+def insert_command(clip, mesh_path, output, workspace, fps, at, anchor, scale, scale_mode, rotate, mesh_up, no_shadow,
+                   overwrite, quiet, as_json):
+    """Insert a mesh into CLIP; people and objects in front of it occlude it."""
+    from mcfx.effects.insert import (
+        InsertParams, anchor_from_depth, anchor_on_plane, camera_up, fit_ground_plane, ground_points_from_depth,
+        insert_object, load_mesh, place_object,
+    )
+    from mcfx.export import upsample_depth
+    from mcfx.render import Renderer, create_context
+    from mcfx.video import VideoWriter
+
+    progress = make_progress(quiet, as_json)
+    out = check_output(output, overwrite)
+    if not scale > 0:
+        raise McfxError(f"--scale must be positive, got {scale}", "e.g. --scale 0.15")
+    mesh = load_mesh(mesh_path, up=mesh_up)  # fail on a bad mesh before any depth work
+    rotation = parse_rotation(rotate)
+    anchor_at = parse_at(at)
+    ws = open_effect_workspace(clip, workspace, fps, progress)
+    cams, depths, masks = workspace_sequences(ws)
+    W, H = ws.source_size
+    w, h = ws.working_size
+    frame_i, x, y = anchor_at if anchor_at else (0, 0.5 * (W - 1), 0.8 * (H - 1))
+    mode = anchor or ("depth" if anchor_at else "ground")
+    if not 0 <= frame_i < ws.n_frames:
+        raise McfxError(f"--at frame {frame_i} is outside the clip (0..{ws.n_frames - 1})", "pass a valid frame index")
+    if not (0 <= x <= W - 1 and 0 <= y <= H - 1):
+        raise McfxError(f"--at pixel ({x:g}, {y:g}) is outside the {W}x{H} frame", "pass X < width and Y < height")
+    # source pixel -> working-resolution pixel (pixel centres at integer coordinates)
+    xw, yw = (x + 0.5) * w / W - 0.5, (y + 0.5) * h / H - 0.5
+    xw, yw = float(np.clip(xw, 0, w - 1)), float(np.clip(yw, 0, h - 1))
+    cam = cams[frame_i]
+    up_hint = np.mean([camera_up(c) for c in cams], axis=0)
+    ground = fit_ground_plane(ground_points_from_depth(depths, cams, masks), up_hint)
+    if mode == "ground":
+        if ground is None:
+            raise McfxError("no ground plane found in the depth maps", "anchor on a pixel's depth with --at F:X,Y --anchor depth")
+        point = anchor_on_plane(cam, xw, yw, ground)
+    else:
+        point = anchor_from_depth(depths[frame_i], cam, xw, yw)
+    up = ground.normal if ground is not None else camera_up(cam)
+    distance = float(np.linalg.norm(point - cam.center))
+    size = scale * distance if scale_mode == "depth" else scale
+    placement = place_object(mesh, point, up, cam.center - point, size, *rotation)
+    # the shadow goes on the ground plane, or on a plane through the anchor when there is no ground
+    from mcfx.effects.insert import Plane
+
+    shadow_plane = None if no_shadow else (ground if ground is not None and mode == "ground"
+                                           else Plane(up, float(up @ point)))
+    renderer = Renderer(create_context())
+    try:
+        with VideoWriter(out, ws.fps, ws.source_size, audio_from=ws.source_path) as writer:
+            for image in insert_object(renderer, ws.source_frames(), depths, cams, mesh, placement, shadow_plane,
+                                       InsertParams(), depth_upsample=upsample_depth, progress=progress):
+                writer.write(image)
+    finally:
+        renderer.release()
+    summary = {"output": str(out), "frames": ws.n_frames, "anchor_world": point.tolist(), "size": size,
+               "anchor": mode, "ground_plane": None if ground is None else
+               {"normal": ground.normal.tolist(), "offset": ground.offset}}
+    emit(summary, as_json, [f"insert: {ws.n_frames} frames -> {out}",
+                            f"object of size {size:.3g} (scene units) at {np.round(point, 3).tolist()} ({mode})"])

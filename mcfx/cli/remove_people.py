@@ -1,0 +1,165 @@
+"""`mcfx remove-people CLIP -o out.mp4`: the people removed, holes filled from other frames (paper Sec. 5.4).
+
+Also holds the small helpers the effect commands share: opening the clip's workspace (running or reusing
+`mcfx depth`), refusing to overwrite an output, and random access to source-resolution frames.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from pathlib import Path
+
+import click
+import numpy as np
+
+from mcfx.cli.common import emit, fps_option, make_progress
+from mcfx.errors import McfxError
+
+
+# -- helpers shared by the effect commands ------------------------------------------------------------
+
+def open_effect_workspace(clip: str, workspace: str | None, fps: float | None, progress):
+    """The workspace of `clip` (or `clip` itself when it is a workspace folder) with depth and cameras
+    present, running / reusing `mcfx depth` first (the effects' shared `open_workspace_clip`)."""
+    from mcfx.effects.clip_view import open_workspace_clip
+
+    view = open_workspace_clip(clip, workspace, fps, window=1, progress=progress)
+    view.close()
+    return view.ws
+
+
+def check_output(path: str, overwrite: bool, suffixes=(".mp4", ".mov", ".mkv")) -> Path:
+    out = Path(path)
+    if out.suffix.lower() not in suffixes:
+        raise McfxError(f"output {out} must be a video file ({', '.join(suffixes)})", "pass -o out.mp4")
+    if out.exists() and not overwrite:
+        raise McfxError(f"{out} already exists", "pass --overwrite to replace it or choose another -o")
+    return out
+
+
+def source_frame_store(ws, folder: Path, progress):
+    """Random access to the clip's frames at the source resolution: (N, H, W, 3) uint8, decoded once into a
+    memory-mapped file in `folder` (the OS pages it, so memory stays flat for long clips)."""
+    from mcfx.effects import LazySequence
+    from mcfx.video import _image_files
+
+    src = ws.source_path
+    n = ws.n_frames
+    if src.is_dir():
+        import cv2
+
+        files = _image_files(src)[:n]
+
+        def load(i):
+            bgr = cv2.imread(str(files[i]), cv2.IMREAD_COLOR)
+            if bgr is None:
+                raise McfxError(f"{files[i]} is not a readable image", "remove or replace that file")
+            return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+        return LazySequence(n, load, cache=4)
+    w, h = ws.source_size
+    store = np.lib.format.open_memmap(folder / "source_frames.npy", mode="w+", dtype=np.uint8, shape=(n, h, w, 3))
+    with progress.stage("decode", total=n) as tick:
+        count = 0
+        for i, frame in enumerate(ws.source_frames()):
+            if i >= n:
+                break
+            store[i] = frame
+            count += 1
+            tick.advance()
+    if count < n:
+        raise McfxError(f"{src} decoded to {count} frames, the workspace expects {n}", "re-run `mcfx depth`")
+    return store
+
+
+def workspace_sequences(ws):
+    """Lazy per-frame depth, people masks and the cameras of a workspace (working resolution)."""
+    from mcfx.effects import LazySequence
+
+    cams = ws.load_cameras()
+    if len(cams) != ws.n_frames:
+        raise McfxError(f"{ws.path}/cameras.json has {len(cams)} frames, the clip {ws.n_frames}",
+                        "re-run `mcfx depth --force`")
+    depths = LazySequence(ws.n_frames, ws.load_depth, cache=16)
+    masks = LazySequence(ws.n_frames, ws.load_people_mask, cache=16)
+    return cams, depths, masks
+
+
+# -- the command --------------------------------------------------------------------------------------
+
+@click.command("remove-people")
+@click.argument("clip", type=click.Path(path_type=str))
+@click.option("-o", "--output", required=True, type=click.Path(path_type=str), help="Output video (.mp4).")
+@click.option("--workspace", default=None, type=click.Path(path_type=str),
+              help="Workspace folder (default: <clip stem>.mcfx/ beside the clip).")
+@fps_option
+@click.option("--window", type=click.IntRange(1, None), default=200, show_default=True,
+              help="Fill from frames at most this many frames away.")
+@click.option("--max-sources", type=click.IntRange(1, None), default=12, show_default=True,
+              help="Source frames rendered per output frame at most.")
+@click.option("--dilate", type=click.IntRange(0, 50), default=3, show_default=True,
+              help="Grow the person masks by this many pixels (masks miss hair, edges, shadows).")
+@click.option("--export", "export_dir", type=click.Path(path_type=str), default=None,
+              help="Also write the clean-plate frames (clean/%05d.png) and fill-source maps (fill/%05d.png, "
+                   "uint16: 0 kept, 65535 inpainted, else 1 + source frame) to this folder.")
+@click.option("--allow-empty", is_flag=True, help="When no people are found, copy the clip unchanged instead of failing.")
+@click.option("--overwrite", is_flag=True, help="Replace an existing output.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress on stderr.")
+@click.option("--json", "as_json", is_flag=True, help="Print a machine-readable summary on stdout.")
+def remove_people_command(clip, output, workspace, fps, window, max_sources, dilate, export_dir, allow_empty,
+                          overwrite, quiet, as_json):
+    """Remove the people of CLIP; holes are filled with what other frames saw behind them."""
+    from mcfx.effects.remove_people import INPAINTED, RemovePeopleParams, any_people, remove_people
+    from mcfx.render import Renderer, create_context
+    from mcfx.video import VideoWriter
+    from mcfx.workspace import atomic_write_image, atomic_write_json
+
+    progress = make_progress(quiet, as_json)
+    out = check_output(output, overwrite)
+    export = Path(export_dir) if export_dir else None
+    if export is not None and export.exists() and any(export.iterdir()) and not overwrite:
+        raise McfxError(f"export folder {export} is not empty", "pass --overwrite or choose another --export")
+    ws = open_effect_workspace(clip, workspace, fps, progress)
+    cams, depths, masks = workspace_sequences(ws)
+    if not any_people(masks):
+        if not allow_empty:
+            raise McfxError(f"no people were found in {clip}",
+                            "check `mcfx people`, give --mattes to `mcfx depth`, or pass --allow-empty to copy the clip")
+        with VideoWriter(out, ws.fps, ws.source_size, audio_from=ws.source_path) as writer:
+            for frame in ws.source_frames():
+                writer.write(frame)
+        emit({"output": str(out), "frames": ws.n_frames, "people": False}, as_json,
+             [f"no people found; copied {ws.n_frames} frames unchanged to {out}"])
+        return
+    params = RemovePeopleParams(window=window, max_sources=max_sources, dilate=dilate)
+    tmp = Path(tempfile.mkdtemp(prefix=".remove_people.", dir=ws.path))
+    renderer = Renderer(create_context())
+    per_frame = []
+    try:
+        frames = source_frame_store(ws, tmp, progress)
+        with VideoWriter(out, ws.fps, ws.source_size, audio_from=ws.source_path) as writer:
+            for res in remove_people(renderer, frames, depths, cams, masks, params, progress=progress):
+                writer.write(res.image)
+                per_frame.append({"index": res.index, "hole_pixels": res.hole_pixels,
+                                  "filled_from_frames": res.filled_from_frames, "sources": list(res.sources)})
+                if export is not None:
+                    atomic_write_image(export / "clean" / f"{res.index:05d}.png", res.image)
+                    fill = np.where(res.fill_source == INPAINTED, 65535, res.fill_source + 1).astype(np.uint16)
+                    atomic_write_image(export / "fill" / f"{res.index:05d}.png", fill)
+    finally:
+        renderer.release()
+        shutil.rmtree(tmp, ignore_errors=True)
+    hole = sum(f["hole_pixels"] for f in per_frame)
+    from_frames = sum(f["filled_from_frames"] for f in per_frame)
+    summary = {"output": str(out), "frames": len(per_frame), "hole_pixels": hole,
+               "filled_from_frames": from_frames / hole if hole else 1.0,
+               "mean_sources": float(np.mean([len(f["sources"]) for f in per_frame])),
+               "export": str(export) if export else None}
+    if export is not None:
+        atomic_write_json(export / "summary.json", {**summary, "per_frame": per_frame})
+    emit(summary, as_json, [
+        f"remove-people: {len(per_frame)} frames -> {out}",
+        f"hole pixels filled from other frames: {summary['filled_from_frames']:.1%} (the rest inpainted); "
+        f"{summary['mean_sources']:.1f} source frames per frame",
+    ] + ([f"clean plates and fill maps: {export}"] if export else []))
