@@ -241,3 +241,65 @@ def test_no_leak_around_synthetic_person(small_synth_clip):
     assert _grad_energy(np.where(person[..., None], out, 0)) == pytest.approx(
         _grad_energy(np.where(person[..., None], rgb, 0)), rel=0.1
     )
+
+
+def make_synth_workspace(clip, folder, n_frames: int = 8):
+    """A clip video + workspace holding the synthetic clip's exact cameras, depth and person masks."""
+    import json
+
+    from mcfx.workspace import Workspace, atomic_save_npy, atomic_write_image
+
+    video = clip.write_video(folder / "synth.mp4", audio=True)
+    ws = Workspace.open(video, folder / "synth.mcfx", max_frames=n_frames)
+    w, h = ws.working_size
+    frames = []
+    for i in range(ws.n_frames):
+        K = clip.cameras[i].K.copy()
+        K[0] *= w / clip.width  # working size equals the clip's here; scale anyway to stay honest
+        K[1] *= h / clip.height
+        frames.append({"index": i, "K": K.tolist(), "world_to_cam": clip.cameras[i].world_to_cam.tolist(),
+                       "registered": True})
+        atomic_save_npy(ws.depth_path(i), cv2.resize(clip.depth[i], (w, h), interpolation=cv2.INTER_NEAREST))
+        mask = cv2.resize((clip.person_ids[i] > 0).astype(np.uint8) * 255, (w, h), interpolation=cv2.INTER_NEAREST)
+        atomic_write_image(ws.people_path(i), mask)
+    (ws.path / "cameras.json").write_text(json.dumps({"width": w, "height": h, "fps": ws.fps, "frames": frames}))
+    return video, ws
+
+
+@pytest.mark.slow
+def test_defocus_command_end_to_end(small_synth_clip, tmp_path):
+    from click.testing import CliRunner
+
+    from mcfx.cli import main
+    from mcfx.video import probe, read_all
+
+    video, ws = make_synth_workspace(small_synth_clip, tmp_path)
+    out = tmp_path / "dof.mp4"
+    args = ["defocus", str(video), "-o", str(out), "--focus-person", "--max-blur", "5", "--blades", "6",
+            "--preview-focus", "-q", "--json"]
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code == 0, result.output
+    info = probe(out)
+    assert (info.width, info.height) == (small_synth_clip.width, small_synth_clip.height)
+    assert info.n_frames == ws.n_frames and info.has_audio and info.fps == pytest.approx(small_synth_clip.fps)
+    assert (tmp_path / "dof_focus.mp4").exists()
+    # The followed (largest) person stays as sharp as in the decoded source; the far background blurs.
+    frames = read_all(out).astype(np.float64)
+    src = read_all(video)[: ws.n_frames].astype(np.float64)
+    n = ws.n_frames
+    ids = small_synth_clip.person_ids[:n]
+    target = np.bincount(ids[0].ravel(), minlength=3)[1:].argmax() + 1
+    person = np.stack([cv2.erode((m == target).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0 for m in ids])
+    far = small_synth_clip.depth[:n] > 1.6 * np.median(small_synth_clip.depth[:n][person])
+
+    def grad(x):
+        g = x.mean(axis=-1)
+        return np.abs(np.diff(g, axis=2))[..., :-1, :] + np.abs(np.diff(g, axis=1))[..., :, :-1]
+
+    m_person, m_far = person[:, :-1, :-1], far[:, :-1, :-1]
+    keep_person = grad(frames)[m_person].mean() / grad(src)[m_person].mean()
+    keep_far = grad(frames)[m_far].mean() / grad(src)[m_far].mean()
+    assert keep_person > 0.85 and keep_far < 0.6, (keep_person, keep_far)
+    # Never overwrite silently.
+    again = CliRunner().invoke(main, args)
+    assert again.exit_code == 2 and "already exists" in again.output

@@ -220,3 +220,30 @@ def test_right_eye_on_synthetic_clip_vs_ground_truth(small_synth_clip):
     assert np.mean(ours) > 28.0
     assert np.mean(ours) > np.mean(naive) + 5.0
     assert np.mean(holes_ours) > np.mean(holes_own) + 2.0  # other frames beat inpainting where the frame saw nothing
+
+
+@pytest.mark.slow
+def test_stereo_command_end_to_end(small_synth_clip, tmp_path):
+    from click.testing import CliRunner
+
+    from mcfx.cli import main
+    from mcfx.video import probe, read_all
+    from tests.test_defocus import make_synth_workspace
+
+    video, ws = make_synth_workspace(small_synth_clip, tmp_path, n_frames=6)
+    runner = CliRunner()
+    result = runner.invoke(main, ["stereo", str(ws.path), "-o", str(tmp_path / "st.mp4"), "--layout", "sbs",
+                                  "--fill-frames", "3", "-q", "--json"])
+    assert result.exit_code == 0, result.output
+    out = tmp_path / "st_SBS.mp4"
+    info = probe(out)
+    w, h = small_synth_clip.width, small_synth_clip.height
+    assert (info.width, info.height, info.n_frames) == (2 * w, h, ws.n_frames) and info.has_audio
+    sbs = read_all(out)
+    src = read_all(video)[: ws.n_frames]
+    assert np.abs(sbs[:, :, :w].astype(float) - src).mean() < 2.0  # left eye = the source
+    assert np.abs(sbs[:, :, w:].astype(float) - src).mean() > 2.0  # right eye differs by parallax
+    bad = runner.invoke(main, ["stereo", str(ws.path), "-o", str(tmp_path / "st.mp4"), "-q"])
+    assert bad.exit_code == 2 and "already exists" in bad.output
+    bad = runner.invoke(main, ["stereo", str(ws.path), "-o", str(tmp_path / "x.mp4"), "--baseline", "-1", "-q"])
+    assert bad.exit_code == 2 and "positive" in bad.output
