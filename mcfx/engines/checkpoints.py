@@ -23,6 +23,7 @@ import urllib.parse
 import urllib.request
 from dataclasses import asdict, dataclass
 from datetime import datetime, timezone
+from functools import lru_cache
 from pathlib import Path
 
 import torch
@@ -104,6 +105,14 @@ def _read_untrusted(path: Path, name: str | None = None) -> object:
         ) from None
 
 
+@lru_cache(maxsize=None)
+def _reference_layout(num_input: int) -> dict[str, tuple[tuple[int, ...], torch.dtype]]:
+    """Official key -> (shape, dtype), in registration order (from the network definition itself)."""
+    with torch.device("meta"):  # shapes only: no memory, no random init
+        model = HourglassModel(num_input)
+    return {k: (tuple(v.shape), v.dtype) for k, v in model.state_dict().items()}
+
+
 def normalise_state_dict(raw: object, source: str = "checkpoint") -> Checkpoint:
     """Check a loaded object against the official network and return it as a strict-loadable Checkpoint.
 
@@ -127,7 +136,7 @@ def normalise_state_dict(raw: object, source: str = "checkpoint") -> Checkpoint:
     if num_input not in SUPPORTED_INPUT_CHANNELS:
         raise McfxError(f"{source} is for {num_input} input channels; only 3, 6 and 7 exist", hint)
 
-    reference = HourglassModel(num_input).state_dict()
+    reference = _reference_layout(num_input)
     missing = [k for k in reference if k not in raw and not k.endswith("num_batches_tracked")]
     unexpected = [k for k in raw if k not in reference]
     if missing or unexpected:
@@ -140,18 +149,17 @@ def normalise_state_dict(raw: object, source: str = "checkpoint") -> Checkpoint:
     state: dict[str, torch.Tensor] = {}
     for key, ref in reference.items():
         value = raw.get(key)
+        shape, dtype = ref
         if value is None:  # only num_batches_tracked can be absent; it does not affect inference
-            state[key] = torch.zeros_like(ref)
+            state[key] = torch.zeros(shape, dtype=dtype)
             continue
-        if tuple(value.shape) != tuple(ref.shape):
-            raise McfxError(
-                f"{source}: {key} has shape {list(value.shape)}, expected {list(ref.shape)}", hint
-            )
+        if tuple(value.shape) != shape:
+            raise McfxError(f"{source}: {key} has shape {list(value.shape)}, expected {list(shape)}", hint)
         if value.is_floating_point():
             if not torch.isfinite(value).all():
                 raise McfxError(f"{source}: {key} contains NaN or infinite values", "the file is corrupt")
             value = value.to(torch.float32)
-        state[key] = value.to(ref.dtype)
+        state[key] = value.to(dtype)
     return Checkpoint(num_input=num_input, state_dict=state, source=source)
 
 

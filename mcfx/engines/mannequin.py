@@ -92,7 +92,7 @@ class MannequinEngine:
     min_align_pixels / min_align_confidence: a frame is aligned to D_pp only with at least this many
         non-human pixels of C >= min_align_confidence; otherwise temporally (see ``align_sequence``).
     poses_known: whether ``FrameInputs.camera`` poses can be used to reproject static pixels in the
-        temporal fallback; None = only when some frame of the batch had usable D_pp (a real solve).
+        temporal fallback; None = once some frame of the clip had usable D_pp (a real solve).
     reference_depth: median depth given to the first frame when nothing fixes the scale.
 
     ``predict`` keeps the last few aligned frames so consecutive calls on one clip chain smoothly;
@@ -137,6 +137,7 @@ class MannequinEngine:
         self.reference_log_depth = float(np.log(reference_depth))
         self.progress = progress or Progress(quiet=True)
         self._history: deque = deque(maxlen=temporal_window)
+        self._solve_seen = False
 
     @staticmethod
     def _resolve_model(checkpoint, num_input, weights_dir) -> HourglassModel:
@@ -157,6 +158,7 @@ class MannequinEngine:
     def reset(self) -> None:
         """Forget the frames kept for temporal chaining (call between clips)."""
         self._history.clear()
+        self._solve_seen = False
 
     def run_network(self, frames: Sequence[FrameInputs]) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """Raw network outputs per frame: log depth (H, W) and confidence (H, W), float32."""
@@ -196,7 +198,9 @@ class MannequinEngine:
             )
             for log_d, f in zip(logs, frames)
         ]
-        poses_known = self.poses_known if self.poses_known is not None else any(a is not None for a in anchors)
+        # a frame aligned to D_pp proves the clip has a real camera solve; remember it for later batches
+        self._solve_seen = self._solve_seen or any(a is not None for a in anchors)
+        poses_known = self.poses_known if self.poses_known is not None else self._solve_seen
         static = [~f.human_mask.astype(bool) for f in frames]
         alignments = align_sequence(
             logs,
