@@ -19,6 +19,7 @@ One `Renderer` owns one GL context's programs and framebuffers; create the conte
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -133,8 +134,21 @@ def _gl_mat(M: np.ndarray) -> bytes:
     return np.asarray(M, dtype="f4").T.copy().tobytes()
 
 
+@lru_cache(maxsize=4)
+def _grid_triangles(height: int, width: int) -> np.ndarray:
+    out = _make_grid_triangles(height, width)
+    out.setflags(write=False)
+    return out
+
+
 def grid_triangles(height: int, width: int) -> np.ndarray:
-    """(2 (H-1) (W-1), 3) int32 vertex indices of a row-major H x W vertex grid, two triangles per cell."""
+    """(2 (H-1) (W-1), 3) int32 vertex indices of a row-major H x W vertex grid, two triangles per cell:
+    first every cell's (top-left, top-right, bottom-left), then every cell's (top-right, bottom-right,
+    bottom-left). Read-only (cached)."""
+    return _grid_triangles(int(height), int(width))
+
+
+def _make_grid_triangles(height: int, width: int) -> np.ndarray:
     idx = np.arange(height * width, dtype=np.int32).reshape(height, width)
     a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
     c, d = idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
@@ -331,10 +345,15 @@ class Renderer:
         pts = np.stack([xc * zp, yc * zp, zp], -1).reshape(-1, 3)
         pix = np.stack([uc, vc], -1).reshape(-1, 2)
         faces = grid_triangles(h + 2, w + 2)
-        good = okp.ravel()[faces].all(1)
+        # per-triangle tests on the grid's shifted copies (same order as grid_triangles), no gathers
+        za, zb, zc, zd = zp[:-1, :-1], zp[:-1, 1:], zp[1:, :-1], zp[1:, 1:]
+        oa, ob, oc, od = okp[:-1, :-1], okp[:-1, 1:], okp[1:, :-1], okp[1:, 1:]
+        good = np.concatenate([(oa & ob & oc).ravel(), (ob & od & oc).ravel()])
+        bc_max, bc_min = np.maximum(zb, zc), np.minimum(zb, zc)
+        zmax = np.concatenate([np.maximum(bc_max, za).ravel(), np.maximum(bc_max, zd).ravel()])
+        zmin = np.concatenate([np.minimum(bc_min, za).ravel(), np.minimum(bc_min, zd).ravel()])
+        stretched = (zmax > zmin * (1.0 + max_stretch))[good]
         faces = faces[good]
-        zf = zp.ravel()
-        stretched = stretched_triangles(zf, faces, max_stretch)
         ctx = self.ctx
         vbo = ctx.buffer(np.concatenate([pts, pix], 1).astype("f4").tobytes())
         vaos, ibos = [], []

@@ -40,6 +40,7 @@ class RemovePeopleParams:
     front_tolerance: float = 0.03  # a fill must lie behind the removed person's depth by at least -3 %
     background_tolerance: float = 0.25  # ... and not more than 25 % in front of the background estimate
     min_gain: float = 0.01  # a candidate must see at least this fraction of the hole's samples still unfilled
+    patience: int = 3  # stop after this many renders in a row that filled under min_gain / 2 of the hole
     done_fraction: float = 0.002  # stop looking for sources when this little of the hole is left
     samples: int = 600  # hole points used to predict what a candidate sees
     inpaint_radius: int = 5
@@ -244,39 +245,58 @@ class PeopleRemover:
         sv = np.clip(np.round((hv + 0.5) * H / h - 0.5).astype(int), 0, H - 1)
         su = np.clip(np.round((hu + 0.5) * W / w - 0.5).astype(int), 0, W - 1)
 
-        out = frame.copy()
-        filled = np.zeros((H, W), bool)
-        n_hole = int(hole.sum())
+        # everything below works on the hole's bounding box (plus the colour-matching ring): renders
+        # are cropped by shifting the principal point, so their cost follows the hole, not the frame
+        ring_full = _dilate(hole, 8)
+        ys, xs = np.nonzero(ring_full)
+        y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+        K_crop = K_out.copy()
+        K_crop[0, 2] -= x0
+        K_crop[1, 2] -= y0
+        crop = (slice(y0, y1), slice(x0, x1))
+        size = (int(x1 - x0), int(y1 - y0))
+        hole_c, frame_c = hole[crop], frame[crop]
+        ring = ring_full[crop] & ~hole_c
+        person_zc, bg_zc = person_z[crop], bg_z[crop]
+        out_c = frame_c.copy()
+        fill_c = fill_source[crop]
+        filled = np.zeros(hole_c.shape, bool)
+        n_hole = int(hole_c.sum())
         sources: list[int] = []
         unfilled = np.ones(len(pts_world), bool)
-        ring = _dilate(hole, 8) & ~hole
+        sv, su = sv - y0, su - x0
+        idle = 0  # renders in a row that added (almost) nothing: the predicted rest is not really visible
         for s in self.candidates(t):
-            if len(sources) >= p.max_sources or (~filled & hole).sum() <= p.done_fraction * n_hole:
+            if len(sources) >= p.max_sources or idle >= p.patience or (~filled & hole_c).sum() <= p.done_fraction * n_hole:
                 break
             gain = (self._predict_seen(pts_world, s) & unfilled).mean() if len(unfilled) else 0.0
             if gain < p.min_gain:
                 continue
             r = self.renderer.render_heightfield(self._heightfield(s), relative_pose(self.cameras[s], cam_t),
-                                                 K_out, (W, H))
+                                                 K_crop, size)
             self.n_renders += 1
             usable = r.valid & ~r.person
-            ok = (usable & hole & ~filled
-                  & (r.depth >= person_z * (1.0 - p.front_tolerance))
-                  & (r.depth >= bg_z * (1.0 - p.background_tolerance)))
+            ok = (usable & hole_c & ~filled
+                  & (r.depth >= person_zc * (1.0 - p.front_tolerance))
+                  & (r.depth >= bg_zc * (1.0 - p.background_tolerance)))
+            idle = idle + 1 if ok.sum() < 0.5 * p.min_gain * n_hole else 0
             if ok.any():
                 color = r.color
                 if p.color_match:
-                    color = _match_gain(color, frame, usable & ring & (np.abs(np.log(np.maximum(r.depth, 1e-6) / person_z)) < 0.05))
-                out[ok] = color[ok]
-                fill_source[ok] = s
+                    same = usable & ring & (np.abs(np.log(np.maximum(r.depth, 1e-6) / person_zc)) < 0.05)
+                    color = _match_gain(color, frame_c, same)
+                out_c[ok] = color[ok]
+                fill_c[ok] = s
                 filled |= ok
                 sources.append(s)
-            unfilled = (hole & ~filled)[sv, su]
-        rest = hole & ~filled
+            unfilled = (hole_c & ~filled)[sv, su]
+        rest = hole_c & ~filled
         if rest.any():
-            # inpaint from the known pixels only: pixels of the hole are unknown, filled ones are known
-            out = cv2.inpaint(out, rest.astype(np.uint8), p.inpaint_radius, cv2.INPAINT_TELEA)
-            fill_source[rest] = INPAINTED
+            # Telea fills from the known pixels around it: the original surroundings and the filled part
+            out_c = cv2.inpaint(out_c, rest.astype(np.uint8), p.inpaint_radius, cv2.INPAINT_TELEA)
+            fill_c[rest] = INPAINTED
+        out = frame.copy()
+        out[crop] = out_c
         return RemovedFrame(t, out, hole, fill_source, tuple(sources))
 
 
