@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import fcntl
 from pathlib import Path
 
 import pytest
@@ -15,16 +16,20 @@ SMALL_SYNTH_CONFIG = SceneConfig(n_frames=24, width=256, height=144, seed=0, n_p
 
 
 def cached_clip(config: SceneConfig) -> SynthClip:
-    """Generate a clip once and keep it under tests/.cache/, keyed by the config (and generator version)."""
+    """Generate a clip once and keep it under tests/.cache/, keyed by the config and the generator's source
+    (see SceneConfig.key). A file lock makes parallel test workers wait for one generation."""
+    CACHE_DIR.mkdir(parents=True, exist_ok=True)
     path = CACHE_DIR / f"synth-{config.key()}.npz"
-    if path.exists():
-        try:
-            return SynthClip.load(path)
-        except Exception:  # a truncated or stale file: regenerate it
-            path.unlink(missing_ok=True)
-    clip = generate_clip(config)
-    clip.save(path)
-    return clip
+    with open(CACHE_DIR / f"synth-{config.key()}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if path.exists():
+            try:
+                return SynthClip.load(path)
+            except Exception:  # a truncated or unreadable file: regenerate it
+                path.unlink(missing_ok=True)
+        clip = generate_clip(config)
+        clip.save(path)
+        return clip
 
 
 @pytest.fixture(scope="session")

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+import io
 import json
-import os
 import tempfile
 import wave
 from dataclasses import dataclass, field
@@ -102,47 +102,33 @@ class SynthClip:
             self._renderer.release()
             self._renderer = None
 
-    def write_video(self, path: str | Path, audio: bool = False, crf: int = 16) -> Path:
-        """Encode the frames as H.264 (yuv420p) mp4 at the clip's fps, atomically (temp file + rename).
-        audio=True adds a synthetic AAC track (footsteps and room tone) for audio pass-through tests."""
-        import imageio_ffmpeg
+    def write_video(self, path: str | Path, audio: bool = False) -> Path:
+        """Encode the frames as H.264 (yuv420p) mp4 at the clip's fps with mcfx.video.VideoWriter (atomic).
+        audio=True adds a synthetic AAC track (room tone and footsteps) for audio pass-through tests."""
+        from mcfx.video import VideoWriter
 
         path = Path(path)
-        if self.width % 2 or self.height % 2:
-            raise ValueError("H.264 yuv420p needs even frame sizes")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=path.parent, prefix=".synth-") as tmp:
-            tmp_video = Path(tmp) / ("video" + path.suffix)
+        with tempfile.TemporaryDirectory(prefix="mcfx-synth-") as tmp:
             audio_path = None
             if audio:
-                audio_path = str(Path(tmp) / "audio.wav")
-                _write_synthetic_audio(audio_path, self.n_frames / self.fps, self.config.seed)
-            writer = imageio_ffmpeg.write_frames(
-                str(tmp_video), (self.width, self.height), fps=self.fps, codec="libx264", pix_fmt_out="yuv420p",
-                quality=None, output_params=["-crf", str(crf), "-preset", "medium"], macro_block_size=1,
-                audio_path=audio_path, audio_codec="aac" if audio else None, ffmpeg_log_level="error")
-            writer.send(None)
-            for f in self.frames:
-                writer.send(np.ascontiguousarray(f))
-            writer.close()
-            os.replace(tmp_video, path)
+                audio_path = Path(tmp) / "audio.wav"
+                _write_synthetic_audio(str(audio_path), self.n_frames / self.fps, self.config.seed)
+            with VideoWriter(path, self.fps, (self.width, self.height), audio_from=audio_path) as writer:
+                for f in self.frames:
+                    writer.write(f)
         return path
 
     def save(self, path: str | Path, compress: bool = False) -> Path:
         """Write all ground truth to an .npz (atomically). Load with SynthClip.load()."""
+        from mcfx.workspace import atomic_write_bytes
+
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         arrays = {k: getattr(self, k) for k in _ARRAYS}
         arrays["config_json"] = np.array(json.dumps(self.config.to_dict()))
         arrays["joint_names"] = np.array(self.joint_names)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".synth-", suffix=".npz")
-        os.close(fd)
-        try:
-            (np.savez_compressed if compress else np.savez)(tmp, **arrays)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+        buf = io.BytesIO()
+        (np.savez_compressed if compress else np.savez)(buf, **arrays)
+        atomic_write_bytes(path, buf.getbuffer())
         return path
 
     @classmethod

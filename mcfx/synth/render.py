@@ -250,10 +250,14 @@ class SceneRenderer:
         gbs = self._pass("gbuf", K, world_to_cam, width, height, dynamic, with_background)
 
         def down(c):
-            c = c[..., :3].astype(np.float32)
-            if ss > 1:
-                c = c.reshape(height, ss, width, ss, 3).mean(axis=(1, 3))
-            return np.clip(np.rint(c), 0, 255).astype(np.uint8)
+            c = c[..., :3]
+            if ss == 1:
+                return c.copy()
+            acc = np.zeros((height, width, 3), np.uint16)  # box filter by strided sums (fast, exact)
+            for dy in range(ss):
+                for dx in range(ss):
+                    acc += c[dy::ss, dx::ss]
+            return ((acc + (ss * ss) // 2) // (ss * ss)).astype(np.uint8)
 
         out = {"rgb": down(cols[-1]), "depth": gbs[-1][..., 0].copy(),
                "ids": np.rint(gbs[-1][..., 1]).astype(np.uint8)}

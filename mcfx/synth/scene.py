@@ -347,5 +347,6 @@ def build_scene(cfg: SceneConfig) -> Scene:
     people = _people(cfg, people_rng, W)
     K = intrinsics(cfg.width, cfg.height, cfg.fov_deg)
     poses = _camera_path(cfg, cam_rng)
-    return Scene(config=cfg, static_vertices=np.concatenate(b.parts), K=K, world_to_cam=poses, people=people,
+    # furniture first, room shell last: early depth rejection then skips shading hidden wall pixels
+    return Scene(config=cfg, static_vertices=np.concatenate(b.parts[::-1]), K=K, world_to_cam=poses, people=people,
                  boxes=b.boxes, room=(float(W), float(D), float(H)))
