@@ -178,8 +178,16 @@ class Heightfield:
     _ibos: tuple
     _color_tex: object
     _person_tex: object
+    _ctx: object = None
 
     def release(self) -> None:
+        if self._ctx is not None:
+            with self._ctx:
+                self._release()
+        else:
+            self._release()
+
+    def _release(self) -> None:
         for obj in (self._vbo, self._color_tex, self._person_tex, *self._vaos, *self._ibos):
             if obj is not None:
                 obj.release()
@@ -254,18 +262,33 @@ def mesh_data_from_trimesh(mesh, default_color=(0.8, 0.8, 0.8, 1.0)) -> MeshData
     return MeshData(verts, new_faces, colors, normals)
 
 
+def _in_context(method):
+    """Run a Renderer method with its own GL context current (a process may hold several contexts)."""
+    from functools import wraps
+
+    @wraps(method)
+    def wrapper(self, *args, **kwargs):
+        with self.ctx:
+            return method(self, *args, **kwargs)
+
+    return wrapper
+
+
 class Renderer:
-    """Programs and offscreen framebuffers for one moderngl context. Not thread-safe; one per process."""
+    """Programs and offscreen framebuffers for one moderngl context; every call makes that context current
+    (and restores the previous one), so several renderers can live in one process. Not thread-safe."""
 
     def __init__(self, ctx):
         import moderngl
 
         self._mgl = moderngl
         self.ctx = ctx
-        self._hf_prog = ctx.program(vertex_shader=_HEIGHTFIELD_VS, fragment_shader=_HEIGHTFIELD_FS)
-        self._mesh_prog = ctx.program(vertex_shader=_MESH_VS, fragment_shader=_MESH_FS)
+        with ctx:
+            self._hf_prog = ctx.program(vertex_shader=_HEIGHTFIELD_VS, fragment_shader=_HEIGHTFIELD_FS)
+            self._mesh_prog = ctx.program(vertex_shader=_MESH_VS, fragment_shader=_MESH_FS)
         self._fbos: dict[tuple[int, int], tuple] = {}
 
+    @_in_context
     def release(self) -> None:
         for fbo, *atts in self._fbos.values():
             fbo.release()
@@ -307,6 +330,7 @@ class Renderer:
         return fbo
 
     # -- heightfields --------------------------------------------------------------------------------
+    @_in_context
     def heightfield(
         self,
         depth: np.ndarray,
@@ -381,8 +405,9 @@ class Renderer:
         zvalid = depth[ok]
         z_range = (float(zvalid.min()), float(zvalid.max())) if zvalid.size else (1.0, 1.0)
         return Heightfield((w, h), z_range, pts[okp.ravel()].astype(np.float32), vbo, tuple(vaos), tuple(ibos),
-                           color_tex, person_tex)
+                           color_tex, person_tex, ctx)
 
+    @_in_context
     def render_heightfield(
         self,
         hf: Heightfield,
@@ -422,6 +447,7 @@ class Renderer:
         )
 
     # -- meshes -------------------------------------------------------------------------------------
+    @_in_context
     def render_mesh(
         self,
         mesh: MeshData,

@@ -172,3 +172,19 @@ def test_mesh_lighting_depends_on_normal(renderer):
     assert left > right + 0.2  # lit from the left
     flat = renderer.render_mesh(mesh, np.eye(4), K, (W, H), lit=False)
     assert np.ptp(flat.color[..., 0][flat.mask]) < 1e-6
+
+
+def test_two_renderers_in_one_process(renderer):
+    other = Renderer(create_context())  # now the current context is the other one
+    depth = np.full((H, W), 2.0)
+    img = np.full((H, W, 3), 77, np.uint8)
+    hf = renderer.heightfield(depth, K, img)
+    hf2 = other.heightfield(depth * 2, K, img // 2)
+    a = renderer.render_heightfield(hf, np.eye(4), K, (W, H))
+    b = other.render_heightfield(hf2, np.eye(4), K, (W, H))
+    hf.release(), hf2.release()
+    other.release()
+    assert a.valid.all() and b.valid.all()
+    np.testing.assert_allclose(a.depth, 2.0, rtol=1e-6)
+    np.testing.assert_allclose(b.depth, 4.0, rtol=1e-6)
+    assert (a.color == 77).all() and (b.color == 38).all()
