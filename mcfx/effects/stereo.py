@@ -53,7 +53,11 @@ class StereoParams:
         cameras, everything in front of the screen).
     eyes: "right" keeps the source frame as the left eye and renders the right eye a full baseline to
         the right; "both" renders both eyes half a baseline either side (each eye half as much to fill).
-    fill_offsets: frame offsets tried, in order, to fill what the frame itself did not see.
+    fill_offsets: frame offsets tried, in order, to fill what the frame itself did not see; filling
+        stops in a direction (earlier / later frames) after two sources in a row there add less
+        than 2 % of the remaining gap.
+    fill_stride: fill sources are snapped to every fill_stride-th frame, so consecutive frames reuse
+        the same cached source meshes.
     max_stretch: relative depth step between neighbouring depth pixels treated as an occlusion edge.
     """
 
@@ -61,6 +65,7 @@ class StereoParams:
     convergence: float | None = None
     eyes: str = "right"
     fill_offsets: tuple[int, ...] = (3, -3, 6, -6, 10, -10, 15, -15)
+    fill_stride: int = 3
     max_stretch: float = 0.05
 
 
@@ -197,6 +202,21 @@ class EyeRenderer:
     def __exit__(self, *exc) -> None:
         self.close()
 
+    def fill_sources(self, i: int) -> list[int]:
+        """Frames that fill frame i's gaps, in the order of `fill_offsets`, snapped to a grid of every
+        `fill_stride`-th frame so neighbouring output frames share (cached) source heightfields."""
+        stride, n = max(1, self.params.fill_stride), self.clip.n_frames
+        out: list[int] = []
+        for off in self.params.fill_offsets:
+            if not 0 <= i + off < n:
+                continue
+            j = min(max(int(round((i + off) / stride)) * stride, 0), n - 1)
+            if j == i:
+                j = i + int(np.sign(off)) * stride
+            if 0 <= j < n and j != i and j not in out:
+                out.append(j)
+        return out
+
     def _heightfield(self, i: int, own: bool):
         key = (i, own)
         if key in self._cache:
@@ -273,17 +293,19 @@ class EyeRenderer:
         sheet = np.where(base.stretched, base.depth, 0.0)
         filled = np.zeros_like(own)
         if fill:
-            n = self.clip.n_frames
-            for off in self.params.fill_offsets:
+            useless = {1: 0, -1: 0}  # per direction in time: consecutive sources that added little
+            for j in self.fill_sources(i):
+                side = 1 if j > i else -1
                 if not hole.any():
                     break
-                j = i + off
-                if not 0 <= j < n:
-                    continue
+                if useless[side] >= 2:
+                    continue  # that direction has stopped revealing anything: stop paying for renders
                 r = self.renderer.render_heightfield(
                     self._heightfield(j, False), relative_pose(self.clip.camera(j), eye), eye.K, size)
                 take = hole & r.valid & ~r.person & ((sheet <= 0) | (r.depth >= 0.97 * sheet))
-                if not take.any():
+                n_hole, n_take = int(hole.sum()), int(take.sum())
+                useless[side] = useless[side] + 1 if n_take < 0.02 * n_hole else 0
+                if n_take == 0:
                     continue
                 rgb[take] = r.color[take]
                 depth[take] = r.depth[take]
