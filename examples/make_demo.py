@@ -23,7 +23,8 @@ from mcfx.workspace import atomic_save_npz
 
 def demo_config(args: argparse.Namespace) -> SceneConfig:
     return SceneConfig(n_frames=args.frames, width=args.width, height=args.height, seed=args.seed,
-                       n_people=2, static_people=1, camera_motion="handheld", camera_travel=1.5)
+                       n_people=2, static_people=1, camera_motion="handheld", camera_travel=1.5,
+                       shadows=True, noise=1.0)
 
 
 def ground_truth_path(video: Path) -> Path:

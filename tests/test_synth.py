@@ -277,3 +277,20 @@ def test_write_video(tiny_clip, tmp_path):
     assert len(frames) == TINY.n_frames
     err = np.abs(np.stack(frames).astype(int) - tiny_clip.frames.astype(int)).mean()
     assert err < 8
+
+
+def test_shadows_noise_and_empty_room():
+    base = dict(n_frames=2, width=160, height=90, seed=2, n_people=1, static_people=1)
+    plain = generate_clip(SceneConfig(**base))
+    shaded = generate_clip(SceneConfig(**base, shadows=True))
+    diff = plain.frames.astype(int) - shaded.frames.astype(int)
+    assert (diff >= 0).all() and (diff > 0).any()  # shadows only darken
+    changed = np.abs(diff).max(-1) > 0
+    assert (shaded.person_ids[changed] == 0).all()  # ... the background, never a person
+    assert np.array_equal(plain.depth, shaded.depth) and np.array_equal(plain.background, shaded.background)
+    noisy = generate_clip(SceneConfig(**base, noise=2.0))
+    residual = noisy.frames.astype(float) - plain.frames
+    assert 1.5 < residual.std() < 2.5 and np.array_equal(noisy.background, plain.background)
+    empty = generate_clip(SceneConfig(**{**base, "n_people": 0, "static_people": 0}))
+    assert not empty.person_ids.any() and empty.joints3d.shape == (2, 0, 18, 3)
+    assert np.array_equal(empty.depth, empty.background_depth) and np.array_equal(empty.frames, empty.background)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mcfx.geometry import Camera, project, transform_points
+from mcfx.geometry import Camera, backproject, invert_rigid, project, transform_points
 from mcfx.progress import Progress
 from mcfx.synth.config import SceneConfig
 from mcfx.synth.people import JOINT_NAMES
@@ -83,7 +83,8 @@ class SynthClip:
 
     def render(self, K: np.ndarray, world_to_cam: np.ndarray, frame_index: int, people: bool = True,
                width: int | None = None, height: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Render the scene at frame_index (people posed as in that frame) from any camera.
+        """Render the scene at frame_index (people posed as in that frame) from any camera, with the
+        config's contact shadows but without sensor noise.
 
         K: (3, 3); world_to_cam: (4, 4); size defaults to the clip's. Returns rgb (H, W, 3) uint8,
         depth (H, W) float32 camera z (0 where nothing is hit, which cannot happen inside the room) and
@@ -91,10 +92,14 @@ class SynthClip:
         """
         if self._renderer is None:
             self._renderer = SceneRenderer(self.scene.static_vertices)
-        dyn = self.scene.people_vertices(int(frame_index))[0] if people else None
-        out = self._renderer.render(np.asarray(K, np.float64), np.asarray(world_to_cam, np.float64),
-                                    width or self.width, height or self.height, dyn, ss=self.config.supersample)
-        return out["rgb"], out["depth"], out["ids"]
+        K, world_to_cam = np.asarray(K, np.float64), np.asarray(world_to_cam, np.float64)
+        dyn, joints = self.scene.people_vertices(int(frame_index)) if people else (None, None)
+        out = self._renderer.render(K, world_to_cam, width or self.width, height or self.height, dyn,
+                                    ss=self.config.supersample)
+        rgb = out["rgb"]
+        if people and self.config.shadows:
+            rgb = contact_shadows(rgb, out["depth"], out["ids"], K, world_to_cam, joints, self.joint_names)
+        return rgb, out["depth"], out["ids"]
 
     def close(self) -> None:
         """Release the GL context held by render()."""
@@ -170,6 +175,31 @@ def joint_visibility(joints2d: np.ndarray, joint_z: np.ndarray, depth: np.ndarra
     return inside & (depth[vi, ui] >= joint_z - tolerance)
 
 
+def contact_shadows(rgb: np.ndarray, depth: np.ndarray, person_ids: np.ndarray, K: np.ndarray,
+                    world_to_cam: np.ndarray, joints: np.ndarray, names: list[str]) -> np.ndarray:
+    """Darken visible floor pixels under people: a soft ellipse under the pelvis and a tighter blob under
+    each foot. rgb (H, W, 3) uint8; depth, person_ids (H, W); joints (P, 18, 3) world. Returns a new image."""
+    if len(joints) == 0:
+        return rgb
+    pts = transform_points(invert_rigid(world_to_cam), backproject(depth.astype(np.float64), K))
+    floor = (pts[..., 1] < 0.012) & (person_ids == 0)  # floor and rug tops, not people
+    if not floor.any():
+        return rgb
+    xz = pts[floor][:, [0, 2]]
+    shade = np.zeros(len(xz))
+    hips = [names.index("right_hip"), names.index("left_hip")]
+    feet = [names.index("right_ankle"), names.index("left_ankle")]
+    for person in joints:
+        centre = person[hips].mean(axis=0)[[0, 2]]
+        shade = np.maximum(shade, 0.35 * np.exp(-np.sum((xz - centre) ** 2, axis=1) / 0.3 ** 2))
+        for f in feet:
+            d2 = np.sum((xz - person[f][[0, 2]]) ** 2, axis=1)
+            shade = np.maximum(shade, 0.5 * np.exp(-d2 / 0.12 ** 2))
+    out = rgb.copy()
+    out[floor] = np.clip(np.rint(rgb[floor] * (1.0 - shade)[:, None]), 0, 255).astype(np.uint8)
+    return out
+
+
 def generate_clip(config: SceneConfig | None = None, progress: Progress | None = None) -> SynthClip:
     """Render a clip for ``config`` (default SceneConfig()). Deterministic for a given config."""
     cfg = config or SceneConfig()
@@ -192,6 +222,12 @@ def generate_clip(config: SceneConfig | None = None, progress: Progress | None =
                                   with_background=True)
             frames[i], depth[i], ids[i] = out["rgb"], out["depth"], out["ids"]
             background[i], bg_depth[i] = out["bg_rgb"], out["bg_depth"]
+            if P and cfg.shadows:
+                frames[i] = contact_shadows(frames[i], depth[i], ids[i], scene.K, scene.world_to_cam[i], joints,
+                                            JOINT_NAMES)
+            if cfg.noise > 0:
+                noise = np.random.default_rng([cfg.seed, 4, i]).normal(0.0, cfg.noise, frames[i].shape)
+                frames[i] = np.clip(np.rint(frames[i] + noise), 0, 255).astype(np.uint8)
             if P:
                 joints3d[i] = joints
                 uv, z = project(transform_points(scene.world_to_cam[i], joints), scene.K)

@@ -23,6 +23,8 @@ class SceneConfig:
       "rotation": no translation at all, the camera pans by rotation_deg (no parallax);
       "static":   one fixed pose for every frame (no jitter).
     jitter scales the hand-held shake (0 = none). fov_deg is the horizontal field of view.
+    shadows darkens the floor under each person (soft contact shadows; frames only, so frames differ from
+    background there). noise adds Gaussian sensor noise of that standard deviation (8-bit levels) to frames.
     """
 
     n_frames: int = 60
@@ -39,6 +41,8 @@ class SceneConfig:
     jitter: float = 1.0
     walk_speed: float = 1.25
     supersample: int = 2
+    shadows: bool = False
+    noise: float = 0.0
 
     def __post_init__(self):
         if self.camera_motion not in CAMERA_MOTIONS:
@@ -49,6 +53,8 @@ class SceneConfig:
             raise ValueError("supported: 0-4 walking people and 0-3 static people")
         if not 10.0 <= self.fov_deg <= 120.0:
             raise ValueError("fov_deg must be within 10-120 degrees")
+        if self.noise < 0:
+            raise ValueError("noise must be >= 0")
         if self.supersample < 1:
             raise ValueError("supersample must be >= 1")
 
