@@ -159,15 +159,21 @@ def test_static_people_are_frozen(tiny_clip):
 
 
 def test_render_without_people_is_background(small_synth_clip):
+    from mcfx.render import create_context
+
     clip = small_synth_clip
     i = 5
     rgb, depth, ids = clip.render(clip.K, clip.world_to_cam[i], i, people=False)
+    other = create_context()  # another GL context in the process must not disturb ours
+    other.clear(1.0, 0.0, 0.0)
     assert not ids.any()
     assert np.array_equal(depth, clip.background_depth[i])
     assert np.array_equal(rgb, clip.background[i])
     rgb, depth, ids = clip.render(clip.K, clip.world_to_cam[i], i, people=True)
     assert np.array_equal(ids, clip.person_ids[i]) and np.array_equal(depth, clip.depth[i])
+    assert np.array_equal(rgb, clip.frames[i])
     clip.close()
+    other.release()
 
 
 def test_render_any_camera_and_size(small_synth_clip):

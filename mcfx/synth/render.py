@@ -1,8 +1,7 @@
 """Off-screen rasterisation of the synthetic scene with moderngl (headless EGL).
 
-The projection reproduces mcfx.geometry exactly: OpenCV axes, pixel (u, v) = column u, row v with its
-centre at integer coordinates. OpenGL samples a pixel at window coordinate (u + 0.5, v + 0.5), so the
-projection maps u = fx X/Z + cx to window x = u + 0.5, and rows come back top-to-bottom without a flip.
+The GL context and the projection come from mcfx.render (one place for both): OpenCV axes, pixel (u, v) =
+column u, row v with its centre at integer coordinates, rows read back top first, exactly as mcfx.geometry.
 
 Colour is rendered supersampled (``ss`` x ``ss`` samples per pixel, box-filtered); depth and person ids
 come from a separate pass at the output resolution with no antialiasing, so they are the exact values of
@@ -15,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from mcfx.geometry import scale_intrinsics
+from mcfx.render import create_context, projection_matrix
 from mcfx.synth.mesh import VERTEX_FLOATS
 
 NEAR, FAR = 0.02, 200.0
@@ -136,23 +136,6 @@ _FORMAT = "3f 3f 3f 3f 2f 1f"
 assert sum(int(c[0]) for c in _FORMAT.split()) == VERTEX_FLOATS
 
 
-def gl_projection(K: np.ndarray, width: int, height: int, near: float = NEAR, far: float = FAR) -> np.ndarray:
-    """(4, 4) clip-space projection of OpenCV camera coordinates for a width x height target, such that
-    pixel centre (u, v) (integer coords, v down) lands on window coordinate (u + 0.5, v + 0.5) and
-    rows are read back top row first."""
-    fx, fy, cx, cy, sk = K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]
-    P = np.zeros((4, 4))
-    P[0, 0] = 2 * fx / width
-    P[0, 1] = 2 * sk / width
-    P[0, 2] = 2 * (cx + 0.5) / width - 1
-    P[1, 1] = 2 * fy / height
-    P[1, 2] = 2 * (cy + 0.5) / height - 1
-    P[2, 2] = (far + near) / (far - near)
-    P[2, 3] = -2 * far * near / (far - near)
-    P[3, 2] = 1.0
-    return P
-
-
 class SceneRenderer:
     """Holds one headless GL context with the static scene uploaded; renders any camera.
 
@@ -160,9 +143,11 @@ class SceneRenderer:
     """
 
     def __init__(self, static_vertices: np.ndarray):
-        import moderngl
+        self.ctx = create_context()
+        with self.ctx:
+            self._setup(static_vertices)
 
-        self.ctx = moderngl.create_standalone_context(backend="egl")
+    def _setup(self, static_vertices: np.ndarray) -> None:
         self.colour_prog = self.ctx.program(vertex_shader=_VERT, fragment_shader=_COLOUR_FRAG)
         self.gbuf_prog = self.ctx.program(vertex_shader=_VERT, fragment_shader=_GBUF_FRAG)
         l1 = np.array([0.35, 0.8, -0.45])
@@ -210,7 +195,7 @@ class SceneRenderer:
         self.ctx.disable(self.ctx.BLEND)
         prog = self.colour_prog if kind == "colour" else self.gbuf_prog
         prog["u_w2c"].write(np.ascontiguousarray(world_to_cam, np.float64).T.astype("f4").tobytes())
-        prog["u_proj"].write(gl_projection(K, width, height).T.astype("f4").tobytes())
+        prog["u_proj"].write(projection_matrix(K, (width, height), NEAR, FAR).T.astype("f4").tobytes())
         if kind == "colour":
             fbo.clear(0.0, 0.0, 0.0, 1.0, depth=1.0)
         else:
@@ -237,6 +222,11 @@ class SceneRenderer:
 
     def render(self, K: np.ndarray, world_to_cam: np.ndarray, width: int, height: int,
                dynamic: np.ndarray | None = None, ss: int = 2, with_background: bool = False) -> dict:
+        # a process may hold several GL contexts (mcfx.render's too): make ours current for this call
+        with self.ctx:
+            return self._render(K, world_to_cam, width, height, dynamic, ss, with_background)
+
+    def _render(self, K, world_to_cam, width, height, dynamic, ss, with_background) -> dict:
         """Render one view.
 
         K: (3, 3); world_to_cam: (4, 4); dynamic: (V, 15) people vertices or None.
