@@ -147,6 +147,32 @@ def _system(weights: np.ndarray, ax: np.ndarray, ay: np.ndarray, smoothness: flo
     )
 
 
+def _label_aware_start(
+    y: np.ndarray, wts: np.ndarray, labels: np.ndarray, x_coarse: np.ndarray | None, band: int
+) -> np.ndarray:
+    """CG start (N,): the coarse solution, except near label boundaries, where coarse blocks mix people and
+    background (and thin background gaps vanish): there, the nearest data value of the same kind
+    (environment from environment, people from people)."""
+    h, w = y.shape
+    start = np.empty((h, w))
+    have = wts > 0
+    for group in (labels == 0, labels != 0):
+        src = have & group
+        if not group.any():
+            continue
+        if not src.any():
+            src = have
+        _, (iy, ix) = ndimage.distance_transform_edt(~src, return_indices=True)
+        start[group] = y[iy, ix][group]
+    if x_coarse is None:
+        return start.ravel()
+    edge = np.zeros((h, w), np.uint8)
+    edge[:, 1:] |= labels[:, 1:] != labels[:, :-1]
+    edge[1:] |= labels[1:] != labels[:-1]
+    near = cv2.dilate(edge, np.ones((2 * band + 1, 2 * band + 1), np.uint8)).astype(bool)
+    return np.where(near.ravel(), start.ravel(), x_coarse)
+
+
 def wls_complete(
     log_data: np.ndarray,
     weights: np.ndarray,
@@ -155,10 +181,10 @@ def wls_complete(
     *,
     smoothness: float = 1.0,
     sigma: float = 0.06,
-    cut: float = 0.02,
+    cut: float = 1e-4,
     coarse: int = 4,
     tol: float = 1e-5,
-    max_iter: int = 300,
+    max_iter: int = 500,
 ) -> np.ndarray:
     """Edge-aware weighted least squares: argmin_x sum w (x - y)^2 + smoothness * sum a_pq (x_p - x_q)^2.
 
@@ -191,11 +217,14 @@ def wls_complete(
     ax, ay = _edge_weights(image, labels, sigma, cut)
     A = _system(wts, ax, ay, smoothness)
     b = (wts * y).ravel()
-    if x0 is None:
-        x0 = np.full(h * w, float(np.sum(b) / np.sum(wts)))
-    M = sp.diags(1.0 / A.diagonal())
-    x, _ = spla.cg(A, b, x0=x0, rtol=tol, maxiter=max_iter, M=M)
-    return x.reshape(h, w)
+    x0 = _label_aware_start(y, wts, labels, x0, band=2 * max(coarse, 1))
+    # Symmetric Jacobi scaling, so the stopping test is relative to each pixel's own coupling: weakly
+    # connected regions (a thin gap between legs, lost at the coarse level) must converge too.
+    s = 1.0 / np.sqrt(A.diagonal())
+    S = sp.diags(s)
+    As = (S @ A @ S).tocsr()
+    xs, _ = spla.cg(As, s * b, x0=x0 / s, rtol=tol, maxiter=max_iter)
+    return (s * xs).reshape(h, w)
 
 
 # --------------------------------------------------------------------------------------------- people
@@ -246,7 +275,8 @@ class GeometricParams:
 
     smoothness: float = 1.0  # WLS smoothness relative to a confidence-1 data pixel
     sigma: float = 0.06  # colour difference (RGB in [0, 1]) at which affinity falls to exp(-1/2)
-    cut: float = 0.02  # affinity factor across person boundaries
+    cut: float = 1e-4  # affinity factor across person boundaries (small: env holes must not take people's depth)
+    enclosed_floor_weight: float = 0.1  # floor-plane prior in env holes that touch no env data
     min_confidence: float = 0.05  # D_pp pixels below this confidence are ignored
     ring: float = 0.008  # width of the dropped ring around people, fraction of the long image side
     person_weight: float = 4.0  # data weight of the person prior
@@ -449,12 +479,40 @@ class GeometricEngine:
             y[vi[free], ui[free]] = np.log(zs[free])
             wts[vi[free], ui[free]] = p.sparse_weight
 
+        if floor is not None:
+            self._floor_in_enclosed_holes(f, floor, human, y, wts)
         if not (wts > 0).any():
             return np.full((h, w), fallback_depth(f), np.float32), report
         # people are their own regions for the smoothness term; the environment is label 0
         x = wls_complete(y, wts, f.image, labels, smoothness=p.smoothness, sigma=p.sigma, cut=p.cut, coarse=p.coarse)
         depth = np.exp(np.clip(x, -30, 30)).astype(np.float32)
         return np.maximum(depth, np.finfo(np.float32).tiny), report
+
+    def _floor_in_enclosed_holes(
+        self, f: FrameInputs, floor: Plane, human: np.ndarray, y: np.ndarray, wts: np.ndarray
+    ) -> None:
+        """Environment holes that touch no environment data (e.g. the floor between a person's legs at the
+        image border) would otherwise take the person's depth through the cut links: give them the floor
+        plane's depth where their rays meet it. Edits y, wts (H, W) in place."""
+        hole = ~human & (wts == 0)
+        n, lab = cv2.connectedComponents(hole.astype(np.uint8), connectivity=4)
+        if n <= 1:
+            return
+        data_env = ~human & (wts > 0)
+        touch = cv2.dilate(data_env.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        touched = np.bincount(lab[touch & hole], minlength=n) > 0
+        enclosed = ~touched
+        enclosed[0] = False
+        sel = enclosed[lab]
+        if not sel.any():
+            return
+        vs, us = np.nonzero(sel)
+        z = _ray_plane_depth(_rays(f.camera.K, us.astype(float), vs.astype(float)), floor.in_camera(f.camera))
+        # near the horizon the floor runs off to infinity: trust it only up to the farthest seen depth
+        far = float(np.exp(y[data_env].max())) if data_env.any() else np.inf
+        ok = np.isfinite(z) & (z <= far)
+        y[vs[ok], us[ok]] = np.log(z[ok])
+        wts[vs[ok], us[ok]] = self.params.enclosed_floor_weight
 
     def predict(self, frames: Sequence[FrameInputs]) -> list[np.ndarray]:
         """Depth (H, W) float32 > 0 for each frame; the floor plane is fitted once over the whole batch."""
