@@ -1,0 +1,864 @@
+"""Camera solve: per-frame intrinsics and poses from pycolmap SfM, with acceptance checks and a verdict.
+
+Strategy (why, in short): consecutive video frames have too little baseline for a stable incremental
+solve, and real hand-held footage often barely translates. So we
+
+1. extract SIFT features of every frame once (``first_octave=0``: 3-4x faster than -1 at similar
+   accuracy) and match consecutive frames plus a few wide gaps;
+2. refuse static cameras *before* any mapping: the median displacement of verified matches across wide
+   frame gaps is ~0.2 px for a tripod shot and several px for anything that moves;
+3. per attempt (feature setting, keyframe spacing, focal initialisation), map a motion-based keyframe
+   subset (explicit pairs to the next few keyframes; one shared SIMPLE_RADIAL camera; largest model),
+   refit it as a pinhole camera (downstream uses pinhole K only), then place every other frame by
+   absolute pose from its 2-D matches to the nearest keyframes' 3-D points;
+4. score each attempt by acceptance checks (coverage, triangulation angle, |k1|, points per frame) and
+   accept only when two attempts with different settings pass and agree on focal length and path.
+
+Anything else raises `NoParallaxError` (static camera / near-pure rotation) or `McfxError` naming the
+frames that did not register — never a silently wrong solve.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import shutil
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from mcfx.errors import McfxError, NoParallaxError
+from mcfx.geometry import Camera, umeyama_similarity
+from mcfx.progress import Progress
+
+log = logging.getLogger(__name__)
+
+INVALID_ID = np.iinfo(np.uint64).max  # pycolmap's INVALID_POINT3D_ID
+SOLVER_VERSION = 1  # bump when the solve changes its results (invalidates cached cameras)
+CAMERAS_JSON, SPARSE_NPZ = "cameras.json", "sparse.npz"
+
+
+# ---------------------------------------------------------------- plain data
+
+@dataclass(frozen=True)
+class Attempt:
+    """One setting of the solve. Attempts differ so that agreement between two of them means something."""
+
+    name: str
+    first_octave: int = 0          # SIFT: 0 = native resolution (fast), -1 = upsampled (more features)
+    keyframe_motion_px: float = 15.0  # accumulated median feature motion between keyframes
+    max_keyframe_gap: int = 4
+    keyframe_neighbours: int = 5   # each keyframe is matched with this many following keyframes
+    focal_factor: float = 1.2      # initial focal = factor * max(W, H) (1.2 is COLMAP's; 0.87 = 60 deg FOV)
+    use_masks: bool = True         # leave person pixels out of the features (when masks are given)
+    refine_k1: bool = False        # let the mapper refine SIMPLE_RADIAL's k1 (poorly constrained by pans)
+
+
+DEFAULT_ATTEMPTS: tuple[Attempt, ...] = (
+    Attempt("base"),
+    Attempt("fov60-dense", keyframe_motion_px=10.0, max_keyframe_gap=3, keyframe_neighbours=6, focal_factor=0.87),
+    Attempt("wide-keyframes", keyframe_motion_px=25.0, max_keyframe_gap=6, keyframe_neighbours=4),
+    Attempt("fine-features", first_octave=-1, keyframe_motion_px=15.0, max_keyframe_gap=4, focal_factor=0.87),
+)
+
+
+@dataclass(frozen=True)
+class SolveOptions:
+    """Thresholds of the solve. Pixel values are at working resolution (long side ~512)."""
+
+    attempts: tuple[Attempt, ...] = DEFAULT_ATTEMPTS
+    min_coverage: float = 0.9             # fraction of frames one solve must register
+    min_tri_angle_deg: float = 4.0        # median triangulation angle of the sparse points
+    max_abs_k1: float = 0.3               # radial distortion beyond this means nonsense intrinsics
+    min_points_per_frame: int = 10        # 2-D/3-D inliers for a frame to count as registered
+    focal_agreement: float = 0.10         # two attempts must agree on focal within this fraction
+    path_agreement: float = 0.03          # ... and on camera centres within this fraction of the path
+    static_displacement_px: float = 1.5   # median motion of verified matches across wide gaps
+    rotation_residual_px: float = 0.45    # median homography residual below this = near-pure rotation
+    mask_dilate_px: int = 4               # grow person masks so features on their outline are dropped
+    abs_pose_max_error_px: float = 4.0
+    num_threads: int = -1
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class ParallaxCheck:
+    """Pre-check numbers measured from verified matches across wide frame gaps."""
+
+    median_displacement_px: float
+    homography_residual_px: float
+    gaps: tuple[int, ...]
+    n_pairs: int
+    n_matches: int
+
+
+@dataclass(frozen=True)
+class AttemptReport:
+    """What one attempt achieved and which checks it failed (empty `failed` = passed)."""
+
+    name: str
+    n_keyframes: int
+    n_models: int
+    n_registered: int
+    focal: float
+    k1: float
+    median_tri_angle_deg: float
+    mean_reprojection_error_px: float
+    min_points_per_frame: int
+    seconds: float
+    failed: tuple[str, ...]
+
+    @property
+    def passed(self) -> bool:
+        return not self.failed
+
+
+@dataclass(frozen=True)
+class SolveDiagnostics:
+    verdict: str                      # "trusted"
+    focal: float
+    k1: float                         # of the SIMPLE_RADIAL solve before the pinhole refit
+    mean_reprojection_error_px: float  # pinhole model, over all observations
+    median_tri_angle_deg: float
+    parallax: ParallaxCheck
+    attempts: tuple[AttemptReport, ...]
+    chosen_attempt: str
+    agreement: dict                   # {"with", "focal_rel", "path_rel"}
+    seconds: float
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class CameraSolve:
+    """Result of the camera solve at working resolution.
+
+    cameras: N pinhole cameras (unregistered frames get poses interpolated from their neighbours);
+    registered: (N,) bool; points3d: (M, 3) float64 sparse SfM points in the solve's world frame;
+    point_colors: (M, 3) uint8; observations in CSR form: frame i sees points
+    ``obs_point_ids[obs_offsets[i]:obs_offsets[i+1]]`` (indices into points3d) at pixels
+    ``obs_xy[...]`` (K, 2) float32.
+    """
+
+    width: int
+    height: int
+    fps: float
+    cameras: list[Camera]
+    registered: np.ndarray
+    points3d: np.ndarray
+    point_colors: np.ndarray
+    obs_offsets: np.ndarray
+    obs_point_ids: np.ndarray
+    obs_xy: np.ndarray
+    diagnostics: SolveDiagnostics | None = None
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.cameras)
+
+    def observed(self, i: int) -> np.ndarray:
+        """Point ids (K_i,) int64 seen in frame i."""
+        return self.obs_point_ids[self.obs_offsets[i]:self.obs_offsets[i + 1]]
+
+    def observed_xy(self, i: int) -> np.ndarray:
+        """Pixels (K_i, 2) float32 of the points seen in frame i (same order as `observed`)."""
+        return self.obs_xy[self.obs_offsets[i]:self.obs_offsets[i + 1]]
+
+    def sparse_depth(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Sparse anchors of frame i: pixels (K, 2) float32 and camera z-depth (K,) float32 (z > 0 only)."""
+        pts = self.points3d[self.observed(i)]
+        cam = self.cameras[i].world_to_cam
+        z = pts @ cam[2, :3] + cam[2, 3]
+        keep = z > 0
+        return self.obs_xy[self.obs_offsets[i]:self.obs_offsets[i + 1]][keep], z[keep].astype(np.float32)
+
+    # ------------------------------------------------------------ public file formats
+
+    def to_json(self) -> dict:
+        """The public ``cameras.json`` document (diagnostics ride along under "solve")."""
+        doc = {
+            "width": int(self.width),
+            "height": int(self.height),
+            "fps": float(self.fps),
+            "frames": [
+                {"index": i, "K": cam.K.tolist(), "world_to_cam": cam.world_to_cam.tolist(),
+                 "registered": bool(self.registered[i])}
+                for i, cam in enumerate(self.cameras)
+            ],
+        }
+        if self.diagnostics is not None:
+            doc["solve"] = self.diagnostics.to_dict()
+        return doc
+
+    def sparse_arrays(self) -> dict[str, np.ndarray]:
+        """Arrays of ``sparse.npz``: points3d, point_colors, obs_offsets, obs_point_ids, obs_xy."""
+        return {
+            "points3d": self.points3d.astype(np.float64),
+            "point_colors": self.point_colors.astype(np.uint8),
+            "obs_offsets": self.obs_offsets.astype(np.int64),
+            "obs_point_ids": self.obs_point_ids.astype(np.int64),
+            "obs_xy": self.obs_xy.astype(np.float32),
+        }
+
+    def save(self, cameras_json: str | Path, sparse_npz: str | Path) -> None:
+        """Write both files atomically."""
+        from mcfx.workspace import atomic_save_npz, atomic_write_json
+
+        atomic_write_json(cameras_json, self.to_json())
+        atomic_save_npz(sparse_npz, **self.sparse_arrays())
+
+    @classmethod
+    def from_json(cls, doc: dict, sparse: dict[str, np.ndarray] | None = None) -> "CameraSolve":
+        """Parse a ``cameras.json`` document (+ optional ``sparse.npz`` arrays); validates shapes."""
+        try:
+            frames = sorted(doc["frames"], key=lambda f: int(f["index"]))
+            cams = []
+            for f in frames:
+                K = np.asarray(f["K"], dtype=np.float64)
+                T = np.asarray(f["world_to_cam"], dtype=np.float64)
+                if K.shape != (3, 3) or T.shape != (4, 4) or not (np.isfinite(K).all() and np.isfinite(T).all()):
+                    raise ValueError(f"frame {f['index']}: bad K or world_to_cam")
+                cams.append(Camera(K, T))
+            registered = np.array([bool(f.get("registered", True)) for f in frames])
+            width, height, fps = int(doc["width"]), int(doc["height"]), float(doc["fps"])
+        except (KeyError, TypeError, ValueError) as err:
+            raise McfxError(f"cameras.json is malformed: {err}", "re-run `mcfx cameras --force`") from err
+        n = len(cams)
+        if sparse is None:
+            sparse = {"points3d": np.zeros((0, 3)), "point_colors": np.zeros((0, 3), np.uint8),
+                      "obs_offsets": np.zeros(n + 1, np.int64), "obs_point_ids": np.zeros(0, np.int64),
+                      "obs_xy": np.zeros((0, 2), np.float32)}
+        offsets = np.asarray(sparse["obs_offsets"], dtype=np.int64)
+        if offsets.shape != (n + 1,):
+            raise McfxError("sparse.npz does not match cameras.json", "re-run `mcfx cameras --force`")
+        diag = None
+        if "solve" in doc:
+            diag = _diagnostics_from_dict(doc["solve"])
+        return cls(width, height, fps, cams, registered,
+                   np.asarray(sparse["points3d"], np.float64), np.asarray(sparse["point_colors"], np.uint8),
+                   offsets, np.asarray(sparse["obs_point_ids"], np.int64), np.asarray(sparse["obs_xy"], np.float32),
+                   diag)
+
+    def summary(self) -> dict:
+        """Short JSON-able summary (verdict, frames registered, focal, reprojection error, time)."""
+        d = self.diagnostics
+        out = {"frames": self.n_frames, "registered": int(self.registered.sum()),
+               "focal_px": float(self.cameras[0].K[0, 0]), "points": int(len(self.points3d))}
+        if d is not None:
+            out.update({"verdict": d.verdict, "mean_reprojection_error_px": d.mean_reprojection_error_px,
+                        "median_triangulation_angle_deg": d.median_tri_angle_deg, "k1": d.k1,
+                        "attempt": d.chosen_attempt, "agreement": d.agreement, "seconds": d.seconds})
+        return out
+
+    @classmethod
+    def load(cls, cameras_json: str | Path, sparse_npz: str | Path | None = None) -> "CameraSolve":
+        doc = json.loads(Path(cameras_json).read_text())
+        sparse = None
+        if sparse_npz is not None and Path(sparse_npz).exists():
+            with np.load(sparse_npz, allow_pickle=False) as z:
+                sparse = {k: z[k] for k in z.files}
+        return cls.from_json(doc, sparse)
+
+
+def save_solve(folder: str | Path, solve: CameraSolve) -> None:
+    """Write ``cameras.json`` and ``sparse.npz`` into a workspace folder (atomically)."""
+    solve.save(Path(folder) / CAMERAS_JSON, Path(folder) / SPARSE_NPZ)
+
+
+def load_solve(folder: str | Path) -> CameraSolve:
+    """Read a workspace folder's ``cameras.json`` (+ ``sparse.npz`` when present)."""
+    path = Path(folder) / CAMERAS_JSON
+    if not path.exists():
+        raise McfxError(f"{folder} has no {CAMERAS_JSON}", "run `mcfx cameras CLIP` first")
+    return CameraSolve.load(path, Path(folder) / SPARSE_NPZ)
+
+
+def _diagnostics_from_dict(d: dict) -> SolveDiagnostics | None:
+    try:
+        p = d["parallax"]
+        parallax = ParallaxCheck(p["median_displacement_px"], p["homography_residual_px"], tuple(p["gaps"]),
+                                 p["n_pairs"], p["n_matches"])
+        attempts = tuple(AttemptReport(**{**a, "failed": tuple(a["failed"])}) for a in d["attempts"])
+        return SolveDiagnostics(d["verdict"], d["focal"], d["k1"], d["mean_reprojection_error_px"],
+                                d["median_tri_angle_deg"], parallax, attempts, d["chosen_attempt"],
+                                d["agreement"], d["seconds"])
+    except (KeyError, TypeError):
+        return None  # diagnostics are informative only
+
+
+# ---------------------------------------------------------------- COLMAP scratch space
+
+def _name(i: int) -> str:
+    return f"{i:05d}.png"
+
+
+class _Scratch:
+    """Temp folder with the frames as PNG, person masks in COLMAP's mask layout, and one DB per feature setting."""
+
+    def __init__(self, frames: np.ndarray, masks: np.ndarray | None, options: SolveOptions, root: Path):
+        import pycolmap
+
+        self.pycolmap = pycolmap
+        self.root = root
+        self.n, self.h, self.w = frames.shape[:3]
+        self.options = options
+        self.images = root / "images"
+        self.images.mkdir()
+        for i, f in enumerate(frames):
+            cv2.imwrite(str(self.images / _name(i)), cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
+        self.mask_dir: Path | None = None
+        if masks is not None:
+            # COLMAP ignores features where the mask image is 0; person pixels (+ a margin) -> 0.
+            self.mask_dir = root / "masks"
+            self.mask_dir.mkdir()
+            r = options.mask_dilate_px
+            kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+            for i, m in enumerate(masks):
+                person = cv2.dilate(m.astype(np.uint8), kernel) if r > 0 else m.astype(np.uint8)
+                cv2.imwrite(str(self.mask_dir / (_name(i) + ".png")), np.where(person > 0, 0, 255).astype(np.uint8))
+        self._dbs: dict[tuple[int, bool], Path] = {}
+        self._image_ids: dict[tuple[int, bool], dict[str, int]] = {}
+        self._keypoints: dict[tuple[int, int], np.ndarray] = {}
+        self._matched: dict[int, set[tuple[int, int]]] = {}
+        self._matches: dict[tuple[int, int, int], np.ndarray] = {}
+
+    def device(self):
+        return self.pycolmap.Device.cpu
+
+    def db(self, feat: tuple[int, bool]) -> Path:
+        """Database with features of every frame for this SIFT setting (extracted on first use)."""
+        if feat in self._dbs:
+            return self._dbs[feat]
+        pc = self.pycolmap
+        path = self.root / f"db_oct{feat[0]}_mask{int(feat[1])}.db"
+        ext = pc.FeatureExtractionOptions()
+        ext.sift.first_octave = feat[0]
+        ext.num_threads = self.options.num_threads
+        ext.use_gpu = False
+        reader = pc.ImageReaderOptions()
+        reader.camera_model = "SIMPLE_RADIAL"
+        if feat[1] and self.mask_dir is not None:
+            reader.mask_path = self.mask_dir
+        pc.extract_features(path, self.images, camera_mode=pc.CameraMode.SINGLE, reader_options=reader,
+                            extraction_options=ext, device=self.device())
+        db = pc.Database.open(path)
+        try:
+            ids = {im.name: im.image_id for im in db.read_all_images()}  # ids differ between databases
+            self._image_ids[feat] = ids
+            for i in range(self.n):
+                self._keypoints[(feat, i)] = db.read_keypoints(ids[_name(i)])[:, :2].astype(np.float64)
+        finally:
+            db.close()
+        self._dbs[feat] = path
+        self._matched[feat] = set()
+        return path
+
+    def keypoints(self, feat: tuple[int, bool], i: int) -> np.ndarray:
+        """(K, 2) keypoint pixel positions of frame i (COLMAP: pixel centre at +0.5)."""
+        self.db(feat)
+        return self._keypoints[(feat, i)]
+
+    def match(self, feat: tuple[int, bool], pairs: list[tuple[int, int]]) -> None:
+        """Match and geometrically verify the given frame pairs (skips pairs already matched)."""
+        pc = self.pycolmap
+        path = self.db(feat)
+        todo = sorted({(min(a, b), max(a, b)) for a, b in pairs if a != b} - self._matched[feat])
+        if not todo:
+            return
+        pair_file = self.root / "pairs.txt"
+        pair_file.write_text("".join(f"{_name(a)} {_name(b)}\n" for a, b in todo))
+        mo = pc.FeatureMatchingOptions()
+        mo.num_threads = self.options.num_threads
+        mo.use_gpu = False
+        po = pc.ImportedPairingOptions()
+        po.match_list_path = pair_file
+        pc.match_image_pairs(path, matching_options=mo, pairing_options=po, device=self.device())
+        self._matched[feat].update(todo)
+
+    def verified(self, feat: tuple[int, bool], a: int, b: int) -> np.ndarray:
+        """(M, 2) int keypoint indices (in a, in b) of the verified matches of an already matched pair."""
+        key = (feat, a, b)
+        if key not in self._matches:
+            db = self.pycolmap.Database.open(self.db(feat))
+            try:
+                lo, hi = min(a, b), max(a, b)
+                ids = self._image_ids[feat]
+                geom = db.read_two_view_geometry(ids[_name(lo)], ids[_name(hi)])
+                m = np.asarray(geom.inlier_matches, dtype=np.int64).reshape(-1, 2)
+            except Exception:  # pair without a verified geometry
+                m = np.zeros((0, 2), np.int64)
+            finally:
+                db.close()
+            self._matches[(feat, min(a, b), max(a, b))] = m
+            self._matches[(feat, max(a, b), min(a, b))] = m[:, ::-1]
+        return self._matches[key]
+
+    def set_focal(self, feat: tuple[int, bool], focal: float) -> None:
+        """Initial focal length of the shared camera before mapping (k1 back to 0)."""
+        db = self.pycolmap.Database.open(self.db(feat))
+        try:
+            cam = db.read_all_cameras()[0]
+            cam.params = np.array([focal, (self.w) / 2.0, (self.h) / 2.0, 0.0])
+            db.update_camera(cam)
+        finally:
+            db.close()
+
+
+# ---------------------------------------------------------------- parallax pre-check
+
+def _wide_gap_pairs(n: int, max_pairs_per_gap: int = 4) -> tuple[list[tuple[int, int]], tuple[int, ...]]:
+    gaps = tuple(sorted({g for g in (8, 16, 32) if g < n} or {n - 1}))
+    pairs = []
+    for g in gaps:
+        starts = np.unique(np.linspace(0, n - 1 - g, min(max_pairs_per_gap, n - g)).round().astype(int))
+        pairs += [(int(s), int(s) + g) for s in starts]
+    return pairs, gaps
+
+
+def measure_parallax(scratch: _Scratch, feat: tuple[int, bool], pairs: list[tuple[int, int]],
+                     gaps: tuple[int, ...]) -> ParallaxCheck:
+    """Median displacement of verified matches over wide-gap pairs, and the median residual of a
+    homography fitted to the matches of the widest-gap pairs (low = the views differ by a rotation)."""
+    disps, residuals, n_matches = [], [], 0
+    widest = max(b - a for a, b in pairs)
+    for a, b in pairs:
+        m = scratch.verified(feat, a, b)
+        if len(m) < 8:
+            continue
+        pa = scratch.keypoints(feat, a)[m[:, 0]]
+        pb = scratch.keypoints(feat, b)[m[:, 1]]
+        n_matches += len(m)
+        disps.append(float(np.median(np.linalg.norm(pa - pb, axis=1))))
+        if b - a == widest and len(m) >= 15:
+            H, _ = cv2.findHomography(pa, pb, cv2.RANSAC, 3.0)
+            if H is not None:
+                proj = cv2.perspectiveTransform(pa.reshape(-1, 1, 2), H).reshape(-1, 2)
+                residuals.append(float(np.median(np.linalg.norm(proj - pb, axis=1))))
+    return ParallaxCheck(
+        median_displacement_px=float(np.median(disps)) if disps else float("nan"),
+        homography_residual_px=float(np.median(residuals)) if residuals else float("nan"),
+        gaps=gaps, n_pairs=len(disps), n_matches=n_matches)
+
+
+# ---------------------------------------------------------------- one attempt
+
+def select_keyframes(motion_px: np.ndarray, target_px: float, max_gap: int) -> list[int]:
+    """Keyframe indices from per-step motion (N-1,) (median displacement between frames i and i+1):
+    a new keyframe when the accumulated motion reaches `target_px` or after `max_gap` frames.
+    Always includes the first and last frame."""
+    n = len(motion_px) + 1
+    keys, acc = [0], 0.0
+    for i in range(1, n):
+        acc += float(motion_px[i - 1])
+        if acc >= target_px or i - keys[-1] >= max_gap:
+            keys.append(i)
+            acc = 0.0
+    if keys[-1] != n - 1:
+        keys.append(n - 1)
+    return keys
+
+
+@dataclass
+class _Result:
+    """Mutable working result of one attempt (internal)."""
+
+    report: AttemptReport
+    K: np.ndarray | None = None
+    poses: dict[int, np.ndarray] = field(default_factory=dict)       # frame -> world_to_cam (4,4)
+    obs: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)  # frame -> (pid, xy)
+    points: dict[int, np.ndarray] = field(default_factory=dict)      # pid -> xyz
+    colors: dict[int, np.ndarray] = field(default_factory=dict)
+
+
+def _mapper_options(attempt: Attempt, options: SolveOptions, n_keyframes: int):
+    import pycolmap
+
+    opts = pycolmap.IncrementalPipelineOptions()
+    opts.num_threads = options.num_threads
+    opts.random_seed = options.seed
+    opts.mapper.random_seed = options.seed
+    opts.triangulation.random_seed = options.seed
+    opts.min_model_size = max(3, min(10, n_keyframes // 3))
+    opts.multiple_models = True
+    opts.extract_colors = True
+    opts.image_names = []  # set by caller
+    opts.ba_refine_extra_params = attempt.refine_k1
+    opts.mapper.abs_pose_refine_extra_params = attempt.refine_k1
+    return opts
+
+
+def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, options: SolveOptions) -> _Result:
+    import pycolmap
+
+    t0 = time.perf_counter()
+    n, w, h = scratch.n, scratch.w, scratch.h
+    oc = (attempt.first_octave, attempt.use_masks and scratch.mask_dir is not None)
+    keys = select_keyframes(motion_px, attempt.keyframe_motion_px, attempt.max_keyframe_gap)
+    kpairs = [(keys[a], keys[b]) for a in range(len(keys))
+              for b in range(a + 1, min(len(keys), a + 1 + attempt.keyframe_neighbours))]
+    scratch.match(oc, kpairs)
+    scratch.set_focal(oc, attempt.focal_factor * max(w, h))
+
+    opts = _mapper_options(attempt, options, len(keys))
+    opts.image_names = [_name(k) for k in keys]
+    out = scratch.root / f"sparse_{attempt.name}"
+    out.mkdir(exist_ok=True)
+    pycolmap.set_random_seed(options.seed)
+    models = pycolmap.incremental_mapping(scratch.db(oc), scratch.images, out, options=opts)
+
+    def report(**kw) -> AttemptReport:
+        base = dict(name=attempt.name, n_keyframes=len(keys), n_models=len(models), n_registered=0,
+                    focal=float("nan"), k1=float("nan"), median_tri_angle_deg=float("nan"),
+                    mean_reprojection_error_px=float("nan"), min_points_per_frame=0,
+                    seconds=time.perf_counter() - t0, failed=("no model",))
+        base.update(kw)
+        return AttemptReport(**base)
+
+    models = {k: r for k, r in models.items() if r.num_reg_images() >= 2}
+    if not models:
+        return _Result(report())
+    rec = max(models.values(), key=lambda r: r.num_reg_images())
+    cam = next(iter(rec.cameras.values()))
+    focal_radial, k1 = float(cam.params[0]), float(cam.params[3])
+    tri = _median_triangulation_angle(rec)
+
+    # Downstream uses a pinhole K: refit the model with k1 fixed at 0 (focal and poses re-adjusted).
+    cam.params = np.array([focal_radial, cam.params[1], cam.params[2], 0.0])
+    rec.cameras[cam.camera_id] = cam
+    ba = pycolmap.BundleAdjustmentOptions()
+    ba.refine_extra_params = False
+    ba.refine_principal_point = False
+    ba.print_summary = False
+    ba.ceres.solver_options.num_threads = options.num_threads
+    pycolmap.bundle_adjustment(rec, ba)
+    cam = rec.cameras[cam.camera_id]
+    f = float(cam.params[0])
+    # COLMAP pixel centres sit at +0.5; ours at integer coordinates.
+    K = np.array([[f, 0, cam.params[1] - 0.5], [0, f, cam.params[2] - 0.5], [0, 0, 1.0]])
+
+    res = _Result(report(), K=K)
+    errors: list[np.ndarray] = []
+    model_frames: dict[int, np.ndarray] = {}  # frame -> per-keypoint point3D id (INVALID_ID if none)
+    for image in rec.images.values():
+        if not image.has_pose:
+            continue
+        i = int(image.name.split(".")[0])
+        pids = np.array([p.point3D_id for p in image.points2D], dtype=np.uint64)
+        model_frames[i] = pids
+        T = np.eye(4)
+        T[:3, :4] = image.cam_from_world().matrix()
+        res.poses[i] = T
+        have = pids != INVALID_ID
+        idx = np.flatnonzero(have)
+        xy = np.array([image.points2D[j].xy for j in idx], dtype=np.float64).reshape(-1, 2) - 0.5
+        res.obs[i] = (pids[have].astype(np.int64), xy)
+    for pid, p in rec.points3D.items():
+        res.points[int(pid)] = np.asarray(p.xyz, dtype=np.float64)
+        res.colors[int(pid)] = np.asarray(p.color, dtype=np.uint8)
+    for i, (pid, xy) in res.obs.items():
+        errors.append(_reprojection_errors(K, res.poses[i], np.array([res.points[p] for p in pid]).reshape(-1, 3), xy))
+
+    # Place every frame outside the model by absolute pose from matches to the nearest model frames.
+    model_keys = sorted(model_frames)
+    todo = [i for i in range(n) if i not in res.poses]
+    neighbours = {i: _nearest(model_keys, i, 2) for i in todo}
+    scratch.match(oc, [(i, k) for i in todo for k in neighbours[i]])
+    est = pycolmap.AbsolutePoseEstimationOptions()
+    est.ransac.max_error = options.abs_pose_max_error_px
+    est.ransac.random_seed = options.seed
+    refine = pycolmap.AbsolutePoseRefinementOptions()
+    for i in todo:
+        kp = scratch.keypoints(oc, i) + 0.5
+        corr: dict[int, int] = {}
+        for k in neighbours[i]:
+            m = scratch.verified(oc, i, k)
+            if len(m) == 0:
+                continue
+            pid = model_frames[k][m[:, 1]]
+            for a, p in zip(m[:, 0], pid):
+                if p != INVALID_ID and int(a) not in corr:
+                    corr[int(a)] = int(p)
+        if len(corr) < options.min_points_per_frame:
+            continue
+        idx = np.fromiter(corr.keys(), dtype=np.int64)
+        pid = np.fromiter(corr.values(), dtype=np.int64)
+        p3 = np.array([res.points[p] for p in pid])
+        out_pose = pycolmap.estimate_and_refine_absolute_pose(kp[idx], p3, cam, est, refine)
+        if out_pose is None or int(out_pose["num_inliers"]) < options.min_points_per_frame:
+            continue
+        inl = np.asarray(out_pose["inlier_mask"], dtype=bool)
+        T = np.eye(4)
+        T[:3, :4] = out_pose["cam_from_world"].matrix()
+        xy = kp[idx][inl] - 0.5
+        e = _reprojection_errors(K, T, p3[inl], xy)
+        res.poses[i] = T
+        res.obs[i] = (pid[inl], xy)
+        errors.append(e)
+
+    counts = [len(res.obs[i][0]) for i in res.poses]
+    weak = [i for i in res.poses if len(res.obs[i][0]) < options.min_points_per_frame]
+    for i in weak:  # too few points to trust the pose
+        del res.poses[i], res.obs[i]
+    all_err = np.concatenate(errors) if errors else np.zeros(0)
+    n_reg = len(res.poses)
+    failed = []
+    if n_reg < math.ceil(options.min_coverage * n):
+        failed.append(f"registered {n_reg}/{n} frames (< {options.min_coverage:.0%})")
+    if not tri >= options.min_tri_angle_deg:
+        failed.append(f"median triangulation angle {tri:.1f} deg (< {options.min_tri_angle_deg:g})")
+    if not abs(k1) < options.max_abs_k1:
+        failed.append(f"|k1| = {abs(k1):.2f} (>= {options.max_abs_k1:g})")
+    if not (0.1 * max(w, h) < f < 10 * max(w, h)):
+        failed.append(f"focal {f:.0f} px is implausible")
+    res.report = report(n_registered=n_reg, focal=f, k1=k1, median_tri_angle_deg=tri,
+                        mean_reprojection_error_px=float(all_err.mean()) if len(all_err) else float("nan"),
+                        min_points_per_frame=int(min(counts)) if counts else 0, failed=tuple(failed))
+    return res
+
+
+def _nearest(sorted_keys: list[int], i: int, per_side: int) -> list[int]:
+    import bisect
+
+    pos = bisect.bisect_left(sorted_keys, i)
+    return sorted_keys[max(0, pos - per_side):pos] + sorted_keys[pos:pos + per_side]
+
+
+def _reprojection_errors(K: np.ndarray, world_to_cam: np.ndarray, points: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """(K,) pixel distances between projected points (K, 3) and observations (K, 2)."""
+    pc = points @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
+    z = np.where(np.abs(pc[:, 2]) > 1e-12, pc[:, 2], 1e-12)
+    uv = np.stack([K[0, 0] * pc[:, 0] / z + K[0, 2], K[1, 1] * pc[:, 1] / z + K[1, 2]], axis=1)
+    return np.linalg.norm(uv - xy, axis=1)
+
+
+def _median_triangulation_angle(rec) -> float:
+    """Median over points of the largest angle between any two rays of its track (degrees)."""
+    centers = {iid: np.asarray(im.projection_center()) for iid, im in rec.images.items() if im.has_pose}
+    angles = []
+    for p in rec.points3D.values():
+        ids = [el.image_id for el in p.track.elements if el.image_id in centers]
+        if len(ids) < 2:
+            continue
+        rays = np.array([centers[i] for i in ids]) - np.asarray(p.xyz)
+        rays /= np.linalg.norm(rays, axis=1, keepdims=True) + 1e-12
+        cos = np.clip((rays @ rays.T).min(), -1.0, 1.0)
+        angles.append(math.degrees(math.acos(cos)))
+    return float(np.median(angles)) if angles else 0.0
+
+
+# ---------------------------------------------------------------- agreement and result
+
+def _path_agreement(a: _Result, b: _Result) -> float:
+    """Mean camera-centre distance after similarity alignment of b onto a, as a fraction of a's path."""
+    common = sorted(set(a.poses) & set(b.poses))
+    if len(common) < 3:
+        return float("inf")
+    ca = np.array([_center(a.poses[i]) for i in common])
+    cb = np.array([_center(b.poses[i]) for i in common])
+    path = float(np.linalg.norm(np.diff(ca, axis=0), axis=1).sum())
+    if path <= 0:
+        return float("inf")
+    s, R, t = umeyama_similarity(cb, ca)
+    aligned = s * cb @ R.T + t
+    return float(np.linalg.norm(aligned - ca, axis=1).mean() / path)
+
+
+def _center(T: np.ndarray) -> np.ndarray:
+    return -T[:3, :3].T @ T[:3, 3]
+
+
+def _interpolate_pose(poses: dict[int, np.ndarray], i: int) -> np.ndarray:
+    """Pose for an unregistered frame: slerp/lerp between the nearest registered frames (or copy)."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    keys = sorted(poses)
+    before = [k for k in keys if k < i]
+    after = [k for k in keys if k > i]
+    if not before or not after:
+        return poses[before[-1] if before else after[0]].copy()
+    a, b = before[-1], after[0]
+    t = (i - a) / (b - a)
+    rot = Slerp([0.0, 1.0], Rotation.from_matrix([poses[a][:3, :3], poses[b][:3, :3]]))([t]).as_matrix()[0]
+    c = (1 - t) * _center(poses[a]) + t * _center(poses[b])
+    T = np.eye(4)
+    T[:3, :3] = rot
+    T[:3, 3] = -rot @ c
+    return T
+
+
+def _to_solve(res: _Result, n: int, width: int, height: int, fps: float, diag: SolveDiagnostics) -> CameraSolve:
+    used = sorted({int(p) for pid, _ in res.obs.values() for p in pid})
+    remap = {p: j for j, p in enumerate(used)}
+    points = np.array([res.points[p] for p in used]).reshape(-1, 3)
+    colors = np.array([res.colors.get(p, np.zeros(3, np.uint8)) for p in used], dtype=np.uint8).reshape(-1, 3)
+    offsets, ids, xys = [0], [], []
+    for i in range(n):
+        if i in res.obs:
+            pid, xy = res.obs[i]
+            ids.append(np.array([remap[int(p)] for p in pid], dtype=np.int64))
+            xys.append(xy.astype(np.float32))
+        offsets.append(offsets[-1] + (len(ids[-1]) if i in res.obs else 0))
+    registered = np.array([i in res.poses for i in range(n)])
+    cams = [Camera(res.K.copy(), res.poses[i] if i in res.poses else _interpolate_pose(res.poses, i))
+            for i in range(n)]
+    return CameraSolve(width, height, fps, cams, registered, points, colors, np.array(offsets, np.int64),
+                       np.concatenate(ids) if ids else np.zeros(0, np.int64),
+                       np.concatenate(xys) if xys else np.zeros((0, 2), np.float32), diag)
+
+
+def _ranges(frames: list[int]) -> str:
+    """'3-7, 12' style summary of frame indices."""
+    out, start = [], None
+    for k, i in enumerate(frames):
+        if start is None:
+            start = i
+        if k + 1 == len(frames) or frames[k + 1] != i + 1:
+            out.append(f"{start}" if start == i else f"{start}-{i}")
+            start = None
+    return ", ".join(out)
+
+
+# ---------------------------------------------------------------- entry point
+
+def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: float = 24.0,
+                  options: SolveOptions | None = None, progress: Progress | None = None) -> CameraSolve:
+    """Solve per-frame cameras of a clip.
+
+    frames: (N, H, W, 3) uint8 RGB at working resolution; masks: optional (N, H, W) bool, True = person
+    (its pixels give no features). Returns a trusted `CameraSolve`; raises `NoParallaxError` for a static
+    or purely rotating camera and `McfxError` when no trustworthy solve is found.
+    """
+    options = options or SolveOptions()
+    progress = progress or Progress(quiet=True)
+    frames = np.asarray(frames)
+    if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8:
+        raise ValueError(f"frames must be (N, H, W, 3) uint8, got {frames.shape} {frames.dtype}")
+    n, h, w = frames.shape[:3]
+    if n < 8:
+        raise McfxError(f"the clip has only {n} frames; the camera solve needs at least 8",
+                        "use a longer clip (a few seconds of video)")
+    if masks is not None and np.asarray(masks).shape != (n, h, w):
+        raise ValueError(f"masks must be (N, H, W) = {(n, h, w)}, got {np.asarray(masks).shape}")
+    t0 = time.perf_counter()
+    root = Path(tempfile.mkdtemp(prefix="mcfx_colmap_"))
+    try:
+        _quiet_colmap()
+        scratch = _Scratch(frames, None if masks is None else np.asarray(masks, bool), options, root)
+        a0 = options.attempts[0]
+        oc0 = (a0.first_octave, a0.use_masks and scratch.mask_dir is not None)
+        with progress.stage("cameras: features", total=1) as tick:
+            wide, gaps = _wide_gap_pairs(n)
+            scratch.match(oc0, [(i, i + 1) for i in range(n - 1)] + wide)
+            tick.advance()
+        motion = np.array([_median_motion(scratch, oc0, i, i + 1) for i in range(n - 1)])
+        parallax = measure_parallax(scratch, oc0, wide, gaps)
+        progress.message(f"cameras: median motion across {'/'.join(map(str, gaps))}-frame gaps "
+                         f"{parallax.median_displacement_px:.2f} px, homography residual "
+                         f"{parallax.homography_residual_px:.2f} px")
+        if parallax.n_pairs == 0:
+            raise McfxError("no frames of the clip could be matched to frames 8 or more apart "
+                            "(too little texture, too much blur, or a cut)",
+                            "the camera solve needs a continuous shot of a textured static scene")
+        if parallax.median_displacement_px < options.static_displacement_px:
+            raise NoParallaxError(
+                f"the camera does not move: static scene points shift by a median of "
+                f"{parallax.median_displacement_px:.2f} px across {max(gaps)} frames "
+                f"(< {options.static_displacement_px:g} px)",
+                "depth from parallax needs a moving (hand-held, walking) camera")
+
+        results: list[_Result] = []
+        accepted: tuple[_Result, _Result, float, float] | None = None
+        with progress.stage("cameras: solve", total=len(options.attempts)) as tick:
+            for attempt in options.attempts:
+                tick.note(attempt.name)
+                res = _run_attempt(scratch, attempt, motion, options)
+                results.append(res)
+                tick.advance()
+                log.info("attempt %s: %s", attempt.name, res.report)
+                for other in results[:-1]:
+                    if not (res.report.passed and other.report.passed):
+                        continue
+                    frel = abs(res.report.focal - other.report.focal) / max(res.report.focal, other.report.focal)
+                    prel = _path_agreement(other, res)
+                    if frel <= options.focal_agreement and prel <= options.path_agreement:
+                        accepted = (other, res, frel, prel)
+                        break
+                if accepted:
+                    break
+        reports = tuple(r.report for r in results)
+        if accepted is None:
+            raise _failure(results, parallax, options, n)
+        a, b, frel, prel = accepted
+        best = max((a, b), key=lambda r: (r.report.n_registered, -r.report.mean_reprojection_error_px))
+        other = b if best is a else a
+        diag = SolveDiagnostics(
+            verdict="trusted", focal=best.report.focal, k1=best.report.k1,
+            mean_reprojection_error_px=best.report.mean_reprojection_error_px,
+            median_tri_angle_deg=best.report.median_tri_angle_deg, parallax=parallax, attempts=reports,
+            chosen_attempt=best.report.name,
+            agreement={"with": other.report.name, "focal_rel": frel, "path_rel": prel},
+            seconds=time.perf_counter() - t0)
+        progress.message(f"cameras: trusted solve ({best.report.name}, agrees with {other.report.name}: "
+                         f"focal {frel:.1%}, path {prel:.2%}); {best.report.n_registered}/{n} frames registered")
+        return _to_solve(best, n, w, h, fps, diag)
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+
+def _median_motion(scratch: _Scratch, oc: tuple[int, bool], a: int, b: int) -> float:
+    m = scratch.verified(oc, a, b)
+    if len(m) == 0:
+        return 0.0
+    d = scratch.keypoints(oc, a)[m[:, 0]] - scratch.keypoints(oc, b)[m[:, 1]]
+    return float(np.median(np.linalg.norm(d, axis=1)))
+
+
+def _failure(results: list[_Result], parallax: ParallaxCheck, options: SolveOptions, n: int) -> McfxError:
+    """The honest error for a clip without a trusted solve, with the numbers that led to it."""
+    reports = [r.report for r in results]
+    best = max(results, key=lambda r: (r.report.passed, r.report.n_registered))
+    angles = [r.median_tri_angle_deg for r in reports if np.isfinite(r.median_tri_angle_deg)]
+    angle = max(angles) if angles else 0.0
+    summary = "; ".join(f"{r.name}: {r.n_registered}/{n} frames, {r.n_models} model(s)"
+                        + (f", {', '.join(r.failed)}" if r.failed else ", passed") for r in reports)
+    low_angle = angle < options.min_tri_angle_deg
+    rotation = parallax.homography_residual_px < options.rotation_residual_px
+    if low_angle or rotation:
+        err = NoParallaxError(
+            f"the camera mostly rotates (pans) and translates too little for depth from parallax: "
+            f"best median triangulation angle {angle:.1f} deg (need >= {options.min_tri_angle_deg:g}), "
+            f"homography residual {parallax.homography_residual_px:.2f} px over {max(parallax.gaps)} frames "
+            f"[{summary}]",
+            "depth from parallax needs a camera that moves sideways through the scene, not one that only pans")
+    else:
+        missing = sorted(set(range(n)) - set(best.poses))
+        passed = [r for r in reports if r.passed]
+        if len(passed) >= 2 or (passed and best.report.passed and not missing):
+            why = "attempts with different settings disagree (focal " + \
+                  ", ".join(f"{r.focal:.0f}" for r in passed) + " px), so no single solve can be trusted"
+        else:
+            why = "likely too little texture or camera translation, strong motion blur, or moving objects " \
+                  "dominating the view"
+        err = McfxError(
+            f"camera solve failed: frames {_ranges(missing) or 'none'} did not register in the best attempt "
+            f"({best.report.name}); {why} [{summary}]",
+            "try a steadier clip with more sideways camera motion, or pass person masks")
+    err.attempts = tuple(reports)
+    err.parallax = parallax
+    return err
+
+
+def _quiet_colmap() -> None:
+    """COLMAP logs every step to stderr via glog; keep only warnings."""
+    try:
+        import pycolmap
+
+        pycolmap.logging.minloglevel = 2
+    except Exception:  # logging control is optional
+        pass
