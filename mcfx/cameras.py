@@ -712,7 +712,7 @@ def _to_solve(res: _Result, n: int, width: int, height: int, fps: float, diag: S
                        np.concatenate(xys) if xys else np.zeros((0, 2), np.float32), diag)
 
 
-def _ranges(frames: list[int]) -> str:
+def format_frame_ranges(frames: list[int]) -> str:
     """'3-7, 12' style summary of frame indices."""
     out, start = [], None
     for k, i in enumerate(frames):
@@ -846,7 +846,7 @@ def _failure(results: list[_Result], parallax: ParallaxCheck, options: SolveOpti
             why = "likely too little texture or camera translation, strong motion blur, or moving objects " \
                   "dominating the view"
         err = McfxError(
-            f"camera solve failed: frames {_ranges(missing) or 'none'} did not register in the best attempt "
+            f"camera solve failed: frames {format_frame_ranges(missing) or 'none'} did not register in the best attempt "
             f"({best.report.name}); {why} [{summary}]",
             "try a steadier clip with more sideways camera motion, or pass person masks")
     err.attempts = tuple(reports)

@@ -1,0 +1,62 @@
+"""`mcfx cameras CLIP`: decode, camera solve and keyframe pairs -> cameras.json, sparse.npz, pairs.json."""
+
+from __future__ import annotations
+
+import time
+
+import click
+
+from mcfx.cli.common import clip_argument, emit, fps_option, make_progress, output_options, workspace_option
+
+
+@click.command("cameras")
+@clip_argument
+@workspace_option
+@fps_option
+@click.option("--long-side", type=int, default=512, show_default=True, help="Working resolution (long side, px).")
+@click.option("--max-frames", type=int, default=None, help="Only the first N frames.")
+@click.option("--sources", "n_candidates", type=click.IntRange(1, 8), default=3, show_default=True,
+              help="Source-frame candidates kept per reference frame in pairs.json.")
+@output_options
+def cameras_command(clip, workspace, fps, long_side, max_frames, n_candidates, quiet, as_json, force):
+    """Camera solve (pycolmap SfM) and keyframe pairs; says plainly when the camera does not move enough."""
+    from mcfx import cameras, pairs
+    from mcfx.workspace import Workspace
+
+    start = time.perf_counter()
+    progress = make_progress(quiet, as_json)
+    ws = Workspace.open(clip, workspace, fps=fps, long_side=long_side, max_frames=max_frames)
+    with ws.lock():
+        stage = ws.stage("cameras", {"version": cameras.SOLVER_VERSION, "masks": False},
+                         outputs=[cameras.CAMERAS_JSON, cameras.SPARSE_NPZ])
+        if stage.done and not force:
+            progress.message("cameras: cached")
+            solve = cameras.load_solve(ws.path)
+        else:
+            frames = ws.frames()
+            stage.begin(force=force)
+            solve = cameras.solve_cameras(frames, fps=ws.fps, progress=progress)
+            cameras.save_solve(ws.path, solve)
+            stage.finish(solve.summary())
+        pstage = ws.stage("pairs", {"n_sources": n_candidates}, depends_on=["cameras"], outputs=["pairs.json"])
+        if pstage.done and not force:
+            chosen = pairs.load_pairs(ws.path / "pairs.json")
+        else:
+            pstage.begin(force=force)
+            chosen = pairs.select_pairs(solve, n_candidates=n_candidates)
+            pairs.save_pairs(ws.path / "pairs.json", chosen)
+            pstage.finish({"pairs": len(chosen), "frames_with_pairs": len({p.ref for p in chosen})})
+    unpaired = pairs.frames_without_pair(chosen, solve.n_frames)
+    summary = {**solve.summary(), "workspace": str(ws.path), "pairs": len(chosen),
+               "frames_without_pair": unpaired, "seconds_total": time.perf_counter() - start}
+    d = solve.diagnostics
+    lines = [
+        f"cameras: {d.verdict if d else 'loaded'} solve, {summary['registered']}/{solve.n_frames} frames registered",
+        f"focal length {summary['focal_px']:.1f} px at {solve.width}x{solve.height}"
+        + (f", mean reprojection error {d.mean_reprojection_error_px:.2f} px, "
+           f"median triangulation angle {d.median_tri_angle_deg:.1f} deg" if d else ""),
+        f"pairs: {len(chosen)} in {ws.path / 'pairs.json'}"
+        + (f"; frames without a valid pair: {cameras.format_frame_ranges(unpaired)}" if unpaired else ""),
+        f"time {summary['seconds_total']:.1f} s",
+    ]
+    emit(summary, as_json, lines)
