@@ -247,3 +247,23 @@ def test_stereo_command_end_to_end(small_synth_clip, tmp_path):
     assert bad.exit_code == 2 and "already exists" in bad.output
     bad = runner.invoke(main, ["stereo", str(ws.path), "-o", str(tmp_path / "x.mp4"), "--baseline", "-1", "-q"])
     assert bad.exit_code == 2 and "positive" in bad.output
+
+
+def test_workspace_clip_random_access_matches_decode(small_synth_clip, tmp_path):
+    """The sliding source-frame window returns the right frame for forward, backward and repeated access."""
+    from mcfx.effects.clip_view import WorkspaceClip, open_workspace_clip
+    from mcfx.errors import McfxError
+    from mcfx.video import read_all
+    from tests.test_defocus import make_synth_workspace
+
+    video, ws = make_synth_workspace(small_synth_clip, tmp_path, n_frames=8)
+    decoded = read_all(video)
+    view = WorkspaceClip(ws, window=2)
+    for i in (0, 3, 7, 5, 1, 6, 6, 2):
+        assert np.array_equal(view.frame(i), decoded[i]), i
+    assert len(view._frames) <= 2 * 2 + 2
+    view.close()
+    assert open_workspace_clip(str(video), str(ws.path)).n_frames == 8
+    ws.depth_path(3).unlink()
+    with pytest.raises(McfxError, match="no depth"):
+        WorkspaceClip(ws)

@@ -48,7 +48,7 @@ def refuse_overwrite(paths: list[Path], overwrite: bool) -> None:
 @click.option("--focus-point", default=None, metavar="X,Y",
               help="Focus on this source pixel at --focus-frame, followed through the clip in 3-D.")
 @click.option("--focus-frame", type=int, default=0, show_default=True, help="Frame of --focus-point.")
-@click.option("--focus-person", is_flag=True, help="Rack focus that follows a person (default when no focus is given).")
+@click.option("--focus-person", is_flag=True, help="Rack focus that follows a person. With no focus option: a person if the clip has one, else the centre.")
 @click.option("--person", "pick", type=click.Choice(["largest", "nearest"]), default="largest", show_default=True,
               help="Which person --focus-person follows (chosen where people first appear, then tracked).")
 @click.option("--focus-smooth", type=float, default=0.2, show_default=True,
@@ -92,7 +92,7 @@ def defocus_command(clip, out, workspace, fps, focus_depth, focus_point, focus_f
     view = open_workspace_clip(clip, workspace, fps, window=2, progress=progress)
     ws = view.ws
     spec = FocusSpec(depth=focus_depth, point=parse_xy(focus_point), frame=focus_frame,
-                     person=focus_person or (focus_depth is None and focus_point is None), pick=pick,
+                     person=focus_person, pick=pick,
                      smooth_seconds=focus_smooth)
     track = focus_track(view, spec, ws.fps)
     params = DefocusParams(f_stop=f_stop, max_blur=max_blur, blades=blades, blade_rotation=blade_rotation,

@@ -86,6 +86,7 @@ class WorkspaceClip:
             self._reader.close()
         self._reader = iter(self.ws.source_frames(start=start))
         self._next = start
+        self._frames.clear()
 
     def frame(self, i: int) -> np.ndarray:
         if not 0 <= i < self.n_frames:

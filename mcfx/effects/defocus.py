@@ -358,7 +358,8 @@ def focus_track_person(
 
 @dataclass(frozen=True)
 class FocusSpec:
-    """How the focus distance is chosen, per frame. Set one of depth / point / person.
+    """How the focus distance is chosen, per frame. Set at most one of depth / point / person; with none,
+    focus follows a person when the clip has one, else the centre of the first frame.
 
     depth: a fixed focus distance in scene units.
     point: pixel (x, y) in output-frame coordinates at frame `frame`, followed through the clip in 3-D.
@@ -418,7 +419,12 @@ def focus_track(clip, spec: FocusSpec, fps: float) -> np.ndarray:
             raise McfxError("no person was found in any frame to focus on",
                             "pass --focus-depth or --focus-point instead, or supply mattes to `mcfx depth`")
         return smooth_track(track, sigma)
-    raise McfxError("no focus given", "pass --focus-depth, --focus-point or --focus-person")
+    # Nothing asked for: a person if there is one, else the centre of the first frame, followed in 3-D.
+    if any(m is not None and np.any(m) for m in (clip.person(i) for i in range(n))):
+        return focus_track(clip, FocusSpec(person=True, pick=spec.pick, smooth_seconds=spec.smooth_seconds), fps)
+    h, w = clip.frame(0).shape[:2]
+    return focus_track(clip, FocusSpec(point=((w - 1) / 2, (h - 1) / 2), frame=0,
+                                       smooth_seconds=spec.smooth_seconds), fps)
 
 
 def defocus_clip(
