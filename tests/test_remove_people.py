@@ -67,9 +67,9 @@ def test_beats_inpainting_in_person_regions(small_synth_clip, removed):
         filled.append(res.filled_fraction)
     print(f"\nremove-people PSNR in person regions: ours {np.mean(ours):.2f} dB, cv2.inpaint {np.mean(base):.2f} dB; "
           f"filled from other frames {np.mean(filled):.1%}")
-    assert np.mean(ours) > np.mean(base) + 2.0
-    assert min(o - b for o, b in zip(ours, base)) > 1.0
-    assert np.mean(filled) > 0.35
+    assert np.mean(ours) > np.mean(base) + 4.0
+    assert min(o - b for o, b in zip(ours, base)) > 2.0
+    assert np.mean(filled) > 0.55
 
 
 def test_pixels_filled_from_frames_match_the_background(small_synth_clip, removed):

@@ -40,6 +40,7 @@ class RemovePeopleParams:
     front_tolerance: float = 0.03  # a fill must lie behind the removed person's depth by at least -3 %
     background_tolerance: float = 0.25  # ... and not more than 25 % in front of the background estimate
     min_gain: float = 0.01  # a candidate must see at least this fraction of the hole's samples still unfilled
+    relative_gain: float = 0.5  # take the nearest source whose predicted gain is >= this x the best one's
     patience: int = 3  # stop after this many renders in a row that filled under min_gain / 2 of the hole
     done_fraction: float = 0.002  # stop looking for sources when this little of the hole is left
     samples: int = 600  # hole points used to predict what a candidate sees
@@ -266,12 +267,19 @@ class PeopleRemover:
         unfilled = np.ones(len(pts_world), bool)
         sv, su = sv - y0, su - x0
         idle = 0  # renders in a row that added (almost) nothing: the predicted rest is not really visible
-        for s in self.candidates(t):
-            if len(sources) >= p.max_sources or idle >= p.patience or (~filled & hole_c).sum() <= p.done_fraction * n_hole:
+        cands = self.candidates(t)
+        seen = np.stack([self._predict_seen(pts_world, s) for s in cands]) if cands else np.zeros((0, len(pts_world)), bool)
+        tried = np.zeros(len(cands), bool)
+        while len(sources) < p.max_sources and idle < p.patience and (~filled & hole_c).sum() > p.done_fraction * n_hole:
+            # the nearest untried candidate that sees a good share of what is still missing: at least
+            # `relative_gain` of the best candidate's share, so one far frame that sees it all beats many
+            # near frames that each see a sliver
+            gains = np.where(tried, 0.0, (seen & unfilled).mean(1)) if len(cands) else np.zeros(0)
+            if not len(gains) or gains.max() < p.min_gain:
                 break
-            gain = (self._predict_seen(pts_world, s) & unfilled).mean() if len(unfilled) else 0.0
-            if gain < p.min_gain:
-                continue
+            k = int(np.argmax(gains >= max(p.min_gain, p.relative_gain * gains.max())))
+            tried[k] = True
+            s = cands[k]
             r = self.renderer.render_heightfield(self._heightfield(s), relative_pose(self.cameras[s], cam_t),
                                                  K_crop, size)
             self.n_renders += 1
