@@ -303,3 +303,37 @@ def test_defocus_command_end_to_end(small_synth_clip, tmp_path):
     # Never overwrite silently.
     again = CliRunner().invoke(main, args)
     assert again.exit_code == 2 and "already exists" in again.output
+
+
+def test_focus_tracks_on_synthetic_clip(small_synth_clip):
+    """A background point followed in 3-D through a moving camera, and a rack focus on a walking person."""
+    from mcfx.effects.clip_view import ArrayClip
+    from mcfx.effects.defocus import FocusSpec, focus_track
+    from mcfx.geometry import project, transform_points
+
+    clip = small_synth_clip
+    n, h, w = clip.depth.shape
+    view = ArrayClip(clip.frames, clip.depth, clip.cameras, clip.person_ids > 0)
+    # A background pixel away from people at frame 0.
+    bg = (clip.person_ids[0] == 0) & (cv2.erode((clip.person_ids[0] == 0).astype(np.uint8), np.ones((15, 15))) > 0)
+    ys, xs = np.nonzero(bg)
+    k = len(ys) // 2
+    x, y = float(xs[k]), float(ys[k])
+    track = focus_track(view, FocusSpec(point=(x, y), frame=0, smooth_seconds=0.0), clip.fps)
+    # Ground truth: the same world point's camera depth in every frame.
+    z0 = clip.depth[0][int(y), int(x)]
+    K0 = clip.cameras[0].K
+    p = transform_points(clip.cameras[0].cam_to_world,
+                         np.array([(x - K0[0, 2]) / K0[0, 0] * z0, (y - K0[1, 2]) / K0[1, 1] * z0, z0]))
+    true_z = np.array([project(transform_points(c.world_to_cam, p), c.K)[1] for c in clip.cameras])
+    np.testing.assert_allclose(track, true_z, rtol=0.03)
+    assert np.ptp(true_z) > 0.02 * np.mean(true_z)  # the camera really moves relative to the point
+
+    # Rack focus: the largest walker's median depth, frame by frame.
+    person_track = focus_track(view, FocusSpec(person=True, smooth_seconds=0.0), clip.fps)
+    target = np.bincount(clip.person_ids[0].ravel(), minlength=3)[1:].argmax() + 1
+    truth = np.array([np.median(clip.depth[i][clip.person_ids[i] == target]) if (clip.person_ids[i] == target).any()
+                      else np.nan for i in range(n)])
+    ok = np.isfinite(truth)
+    print("rack focus max rel error", np.max(np.abs(person_track[ok] / truth[ok] - 1)), "point", np.max(np.abs(track / true_z - 1)))
+    np.testing.assert_allclose(person_track[ok], truth[ok], rtol=0.03)

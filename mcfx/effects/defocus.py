@@ -313,7 +313,8 @@ def focus_track_point(
 def focus_track_person(
     masks: Iterable[np.ndarray | None], depths: Iterable[np.ndarray], pick: str = "largest"
 ) -> np.ndarray:
-    """Median depth of one tracked person per frame, (N,) with NaN where the person is not visible.
+    """Depth of one tracked person per frame, (N,) with NaN where the person is not visible: the median
+    over the person's mask, around its dominant depth mode (see `dominant_depth`).
 
     masks: per frame (H, W) bool/uint8 person masks (None = no mask); depths: matching (H, W) maps.
     pick: how the person is chosen in the first frame it appears: "largest" (area) or "nearest"
@@ -348,8 +349,31 @@ def focus_track_person(
                 best = min(comps, key=lambda j: float(np.sum((cents[j] - prev_c) ** 2)))
         sel = labels == best
         prev, prev_c = sel, cents[best]
-        out.append(float(np.median(depth[sel])))
+        out.append(dominant_depth(depth[sel]))
     return np.asarray(out, np.float64)
+
+
+def dominant_depth(values: np.ndarray, rel_width: float = 0.08) -> float:
+    """Median of the depths around the strongest mode of `values` (1-D, > 0).
+
+    A binary person mask can hold two overlapping people, or background the mask caught: a plain median
+    would focus between them. The mode (histogram of log depth, 2 % bins, lightly smoothed) picks the
+    dominant surface; the median within +-rel_width of it is the focus.
+    """
+    v = np.asarray(values, np.float64)
+    v = v[np.isfinite(v) & (v > 0)]
+    if v.size == 0:
+        return float("nan")
+    logv = np.log(v)
+    lo, hi = logv.min(), logv.max()
+    if hi - lo < 2 * rel_width:
+        return float(np.median(v))
+    bins = max(1, int(np.ceil((hi - lo) / 0.02)))
+    hist, edges = np.histogram(logv, bins=bins, range=(lo, hi))
+    hist = np.convolve(hist, np.ones(5) / 5, mode="same")
+    peak = 0.5 * (edges[np.argmax(hist)] + edges[np.argmax(hist) + 1])
+    near = np.abs(logv - peak) <= rel_width
+    return float(np.exp(np.median(logv[near])))
 
 
 # ---------------------------------------------------------------------------------------------------
