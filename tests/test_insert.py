@@ -243,6 +243,14 @@ def test_command_end_to_end_and_bad_input(small_synth_clip, tmp_path):
         (u, v), _ = project(transform_points(clip.cameras[i].world_to_cam, anchor), clip.K)
         vv, uu = np.nonzero(changed[i])
         assert len(vv) > 20 and abs(np.median(uu) - u) < 8 and np.median(vv) < v + 2
+    # default: on the fitted ground plane below the centre of frame 0
+    res = runner.invoke(main, args + ["--overwrite", "--json", "--rotate", "30"])
+    assert res.exit_code == 0, res.output
+    summary = json.loads(res.stdout)
+    assert summary["anchor"] == "ground"
+    floor_n, floor_d = clip.floor_plane[:3], clip.floor_plane[3]
+    assert abs(np.array(summary["anchor_world"]) @ floor_n + floor_d) < 0.03
+    assert abs(abs(np.array(summary["ground_plane"]["normal"]) @ floor_n) - 1) < 1e-3
     # bad input: each one clear line, no output written
     bad = tmp_path / "bad.mp4"
     cases = [

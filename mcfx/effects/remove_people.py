@@ -143,7 +143,7 @@ class PeopleRemover:
 
     def __init__(self, renderer: Renderer, frames: Sequence[np.ndarray], depths: Sequence[np.ndarray],
                  cameras: Sequence[Camera], masks: Sequence[np.ndarray], params: RemovePeopleParams | None = None,
-                 heightfield_cache: int = 10):
+                 heightfield_cache: int = 16):
         if not (len(frames) == len(depths) == len(cameras) == len(masks)):
             raise ValueError(f"frames/depths/cameras/masks differ in length: "
                              f"{len(frames)}/{len(depths)}/{len(cameras)}/{len(masks)}")
