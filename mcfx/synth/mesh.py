@@ -73,7 +73,7 @@ def capsule_local(radius: float, length: float, sx: float = 1.0, sz: float = 1.0
     ca, sa = np.cos(a)[:, None], np.sin(a)[:, None]
     cp, sp = np.cos(phi)[None, :], np.sin(phi)[None, :]
     scale = np.array([sx, 1.0, sz])
-    unit_n = np.stack([ca * cp + 0 * sp, sa + 0 * cp, ca * sp + 0 * cp], axis=-1)  # (R, S+1, 3)
+    unit_n = np.stack(np.broadcast_arrays(ca * cp, sa, ca * sp), axis=-1)  # (R, S+1, 3) unit sphere normals
     pos = unit_n * radius
     pos[..., 1] += y0[:, None]
     pos = pos * scale

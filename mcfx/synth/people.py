@@ -136,9 +136,11 @@ def pose(spec: PersonSpec, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray
     re, rw = _arm(rsh, ar, er, 0.30 * s, 0.27 * s, -1.0)
     le, lw = _arm(lsh, al, el, 0.30 * s, 0.27 * s, 1.0)
     head = neck + spine * 0.16 * s + np.array([0.0, 0.0, 0.015 * s])
-    nose = head + np.array([0.0, -0.01 * s, 0.105 * s])
-    reye, leye = head + np.array([-0.033 * s, 0.025 * s, 0.088 * s]), head + np.array([0.033 * s, 0.025 * s, 0.088 * s])
-    rear, lear = head + np.array([-0.082 * s, 0.0, 0.0]), head + np.array([0.082 * s, 0.0, 0.0])
+    # face points sit just under the head's surface (ellipsoid radii 0.085, 0.11, 0.1; the nose has its own
+    # small blob), so a visible face joint is drawn on its own person
+    nose = head + np.array([0.0, -0.015 * s, 0.1 * s])
+    reye, leye = head + np.array([-0.032 * s, 0.025 * s, 0.08 * s]), head + np.array([0.032 * s, 0.025 * s, 0.08 * s])
+    rear, lear = head + np.array([-0.078 * s, 0.0, 0.0]), head + np.array([0.078 * s, 0.0, 0.0])
 
     local = np.zeros((18, 3))
     for name, p in [("nose", nose), ("neck", neck), ("right_shoulder", rsh), ("right_elbow", re), ("right_wrist", rw),
@@ -199,6 +201,7 @@ def person_mesh(spec: PersonSpec, t: float) -> tuple[np.ndarray, np.ndarray]:
     limb(pelvis - R @ [0.06 * s, 0, 0], pelvis + R @ [0.06 * s, 0, 0], 0.125 * s, spec.trousers, cloth, sx=1.0, sz=0.85)
     limb(neck, head - R @ [0, 0.06 * s, 0], 0.05 * s, spec.skin, skin)
     blob(head, (0.085 * s, 0.11 * s, 0.1 * s), spec.skin, skin)
+    blob(g("nose"), (0.016 * s, 0.024 * s, 0.018 * s), spec.skin, skin)
     blob(head + R @ [0, 0.035 * s, -0.018 * s], (0.088 * s, 0.09 * s, 0.1 * s), spec.hair, mesh.STYLE_HAIR)
     for side in ("right", "left"):
         sh, el, wr = g(f"{side}_shoulder"), g(f"{side}_elbow"), g(f"{side}_wrist")
