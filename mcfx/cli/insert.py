@@ -33,6 +33,19 @@ def parse_rotation(text: str) -> tuple[float, float, float]:
     return tuple(vals + [0.0] * (3 - len(vals)))
 
 
+def sparse_points(ws) -> np.ndarray:
+    """The camera solve's sparse 3-D points (M, 3) from sparse.npz, or none."""
+    path = ws.path / "sparse.npz"
+    if not path.exists():
+        return np.zeros((0, 3))
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            pts = np.asarray(z["points3d"], dtype=np.float64).reshape(-1, 3)
+    except (OSError, KeyError, ValueError):
+        return np.zeros((0, 3))
+    return pts[np.isfinite(pts).all(1)]
+
+
 @click.command("insert")
 @click.argument("clip", type=click.Path(path_type=str))
 @click.option("--mesh", "mesh_path", required=True, type=click.Path(path_type=str),
@@ -44,7 +57,8 @@ def parse_rotation(text: str) -> tuple[float, float, float]:
 @click.option("--at", "at", default=None,
               help="Anchor pixel FRAME:X,Y (source resolution). Default: frame 0, centre, 80% down, on the ground.")
 @click.option("--anchor", type=click.Choice(["depth", "ground"]), default=None,
-              help="Anchor at the pixel's depth, or where its ray meets the fitted ground plane "
+              help="Anchor at the pixel's depth, or where its ray meets the ground plane (fitted to the depth maps "
+                   "and the solve's sparse points) "
                    "(default: depth with --at, ground without).")
 @click.option("--scale", type=float, default=0.15, show_default=True, help="Object size (its longest side).")
 @click.option("--scale-mode", type=click.Choice(["depth", "scene"]), default="depth", show_default=True,
@@ -89,7 +103,8 @@ def insert_command(clip, mesh_path, output, workspace, fps, at, anchor, scale, s
     xw, yw = float(np.clip(xw, 0, w - 1)), float(np.clip(yw, 0, h - 1))
     cam = cams[frame_i]
     up_hint = np.mean([camera_up(c) for c in cams], axis=0)
-    ground = fit_ground_plane(ground_points_from_depth(depths, cams, masks), up_hint)
+    ground = fit_ground_plane(np.concatenate([ground_points_from_depth(depths, cams, masks), sparse_points(ws)]),
+                              up_hint)
     if mode == "ground":
         if ground is None:
             raise McfxError("no ground plane found in the depth maps", "anchor on a pixel's depth with --at F:X,Y --anchor depth")
