@@ -14,6 +14,7 @@ import argparse
 import time
 from dataclasses import replace
 
+import cv2
 import numpy as np
 
 from mcfx.flow import PRESETS, DISFlow
@@ -28,6 +29,12 @@ def exact_flow(clip, r: int, s: int) -> np.ndarray:
     pts = transform_points(relative_pose(clip.cameras[r], clip.cameras[s]), backproject(depth, clip.K))
     uv, _ = project(pts, clip.K)
     return uv - pixel_grid(*depth.shape)
+
+
+def edge_band(depth: np.ndarray, radius: int = 6, log_jump: float = 0.1) -> np.ndarray:
+    """(H, W) bool: pixels within `radius` of a ground-truth depth discontinuity (log-depth jump)."""
+    grad = cv2.morphologyEx(np.log(depth).astype(np.float32), cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8))
+    return cv2.dilate((grad > log_jump).astype(np.uint8), np.ones((2 * radius + 1,) * 2, np.uint8)) > 0
 
 
 def timed(fn, repeat: int = 3):
@@ -77,15 +84,16 @@ def main() -> None:
     offsets = [args.gap, -args.gap, 2 * args.gap, -2 * args.gap][: args.sources]
     print(f"\n## Parallax per frame ({args.sources} sources at offsets {offsets}, GT cameras)\n")
     print("| flow | edge clean-up | sources | ms / frame (flow + geometry + fusion) | coverage (static) "
-          "| median rel err | p90 | p99 |")
-    print("|---|---|---|---|---|---|---|---|")
+          "| median rel err | p90 | p99 | edge band: coverage | edge band: p90 |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     base = ParallaxParams()
     for preset in ("medium", "fine"):
-        for edge in (0, base.edge_radius_px):
-            params = replace(base, flow_preset=preset, edge_radius_px=edge)
+        for edge in (False, True):
+            params = replace(base, flow_preset=preset) if edge else replace(
+                base, flow_preset=preset, edge_radius_px=0, occlusion_radius_px=0.0)
             be = DISFlow(preset)
             for k in sorted({1, args.sources}):
-                errs, covs, t_total = [], [], 0.0
+                errs, covs, band_errs, band_covs, t_total = [], [], [], [], 0.0
                 for r in refs:
                     srcs = [r + o for o in offsets[:k] if 0 <= r + o < n]
                     t0 = time.perf_counter()
@@ -97,10 +105,14 @@ def main() -> None:
                     st = static[r]
                     covs.append(ok[st].mean())
                     errs.append(np.abs(res.depth[ok & st] / clip.depth[r][ok & st] - 1))
+                    band = edge_band(clip.depth[r]) & st
+                    band_covs.append(ok[band].mean())
+                    band_errs.append(np.abs(res.depth[ok & band] / clip.depth[r][ok & band] - 1))
                 e = np.concatenate(errs)
-                print(f"| {preset} | {'r=%d' % edge if edge else 'off'} | {k} | {t_total / len(refs) * 1e3:.0f} | "
+                eb = np.concatenate(band_errs)
+                print(f"| {preset} | {'on' if edge else 'off'} | {k} | {t_total / len(refs) * 1e3:.0f} | "
                       f"{np.mean(covs):.1%} | {np.median(e):.2%} | {np.percentile(e, 90):.2%} | "
-                      f"{np.percentile(e, 99):.1%} |")
+                      f"{np.percentile(e, 99):.1%} | {np.mean(band_covs):.1%} | {np.percentile(eb, 90):.1%} |")
 
     # ---- the geometry + fusion part alone (flows precomputed)
     be = DISFlow("medium")

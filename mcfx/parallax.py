@@ -417,7 +417,7 @@ def run_workspace_stage(ws, params: ParallaxParams = ParallaxParams(), n_sources
     progress = progress or Progress(quiet=True)
     if not (ws.path / "cameras.json").exists() or not (ws.path / "pairs.json").exists():
         raise McfxError(f"{ws.path} has no cameras.json / pairs.json yet",
-                        "run `mcfx depth CLIP` (or the camera solve) first")
+                        "run `mcfx cameras CLIP` (or `mcfx depth CLIP`) first")
     frames = ws.frames()
     cams_json = ws.load_camera_json()["frames"]
     cams = ws.load_cameras()

@@ -298,3 +298,69 @@ def test_human_mask_invalidates_people(synth_clip):
                          human, DISFlow("medium"))
     assert (res.depth[human] == 0).all() and (res.confidence[human] == 0).all()
     assert res.coverage == pytest.approx((res.depth[~human] > 0).mean())
+
+
+# --- the workspace stage and the command --------------------------------------------------------------------
+
+
+def _synth_workspace(clip, folder):
+    """A clip file plus cameras.json / pairs.json holding the generator's exact cameras."""
+    from mcfx.workspace import atomic_write_json
+
+    video = clip.write_video(folder / "clip.mp4")
+    ws_path = folder / "clip.mcfx"
+    from mcfx.workspace import Workspace
+
+    ws = Workspace.open(video, ws_path)
+    h, w = clip.frames.shape[1:3]
+    assert ws.working_size == (w, h)
+    atomic_write_json(ws_path / "cameras.json", {"width": w, "height": h, "fps": clip.fps, "frames": [
+        {"index": i, "K": clip.K.tolist(), "world_to_cam": T.tolist(), "registered": True}
+        for i, T in enumerate(clip.world_to_cam)]})
+    n = len(clip.frames)
+    centres = [c.center for c in clip.cameras]
+    pairs = [{"ref": r, "src": r + o, "baseline": float(np.linalg.norm(centres[r] - centres[r + o])), "overlap": 0.9}
+             for r in range(n) for o in (4, -4, 8) if 0 <= r + o < n]
+    atomic_write_json(ws_path / "pairs.json", pairs)
+    return video, ws_path
+
+
+def test_parallax_command_writes_workspace_and_preview(small_synth_clip, tmp_path):
+    from click.testing import CliRunner
+
+    from mcfx.cli import main
+
+    clip = small_synth_clip
+    video, ws_path = _synth_workspace(clip, tmp_path)
+    runner = CliRunner()
+    result = runner.invoke(main, ["parallax", str(video), "-o", str(ws_path), "--preview", "--json", "-q"])
+    assert result.exit_code == 0, result.output
+    import json
+
+    summary = json.loads(result.output)
+    n = len(clip.frames)
+    assert summary["frames"] == n and summary["coverage"] > summary["coverage_single"] > 0.3
+    with np.load(ws_path / "parallax" / "00010.npz", allow_pickle=False) as z:
+        depth, conf, sources = z["depth"], z["confidence"], z["sources"]
+        assert depth.dtype == np.float32 and conf.dtype == np.float32 and depth.shape == clip.depth.shape[1:]
+        assert set(sources.tolist()) <= {14, 6, 18} and len(sources) == 3
+        assert ((conf >= 0.25) == (depth > 0)).all() and conf.max() <= 1.0
+        # D_pp decoded from the H.264 clip, GT cameras: scene units, accurate on static pixels
+        st = (depth > 0) & (clip.person_ids[10] == 0)
+        assert np.median(np.abs(depth[st] / clip.depth[10][st] - 1)) < 0.03
+    assert (ws_path / "parallax_preview.mp4").stat().st_size > 0
+    # A second run is a cache hit and leaves the files alone.
+    before = (ws_path / "parallax" / "00010.npz").stat().st_mtime_ns
+    again = runner.invoke(main, ["parallax", str(video), "-o", str(ws_path), "--json", "-q"])
+    assert again.exit_code == 0 and (ws_path / "parallax" / "00010.npz").stat().st_mtime_ns == before
+
+
+def test_parallax_command_without_cameras_says_what_to_run(small_synth_clip, tmp_path):
+    from click.testing import CliRunner
+
+    from mcfx.cli import main
+
+    video = small_synth_clip.write_video(tmp_path / "clip.mp4")
+    result = CliRunner().invoke(main, ["parallax", str(video), "-o", str(tmp_path / "ws"), "-q"])
+    assert result.exit_code == 2
+    assert "cameras.json" in result.output and "mcfx cameras" in result.output
