@@ -23,6 +23,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Sequence
 
+import cv2
 import numpy as np
 
 from mcfx.errors import McfxError
@@ -84,11 +85,18 @@ class MediapipeSource:
     mask_threshold: segmentation probability above which a pixel is a person.
     min_detection: detector / presence / tracking confidence thresholds (low: recall matters more here;
         tracking and the combination remove one-frame false positives).
+    second_pass: run the landmarker again on the frame with the people already found painted out. BlazePose's
+        detector suppresses people who overlap another person (side by side, one behind the other); the
+        second pass finds them (synthetic two-walker clip: IoU 0.50 -> 0.71).
+    max_overlap: a second-pass person overlapping the painted-out area by more than this fraction of its
+        mask is the same person again and is dropped.
     """
 
     max_people: int = 4
     mask_threshold: float = 0.5
     min_detection: float = 0.3
+    second_pass: bool = True
+    max_overlap: float = 0.3
     name: str = "learned"
 
     def detect(self, frames: Sequence[np.ndarray], context: PeopleContext) -> SourceResult:
@@ -109,22 +117,42 @@ class MediapipeSource:
         )
         people: list[tuple[Person, ...]] = []
         step_ms = 1000.0 / max(context.fps, 1e-3)
-        with vision.PoseLandmarker.create_from_options(options) as landmarker:
+        again = vision.PoseLandmarkerOptions(
+            base_options=BaseOptions(model_asset_buffer=pose_bundle()), running_mode=vision.RunningMode.IMAGE,
+            num_poses=self.max_people, output_segmentation_masks=True,
+            min_pose_detection_confidence=self.min_detection, min_pose_presence_confidence=self.min_detection)
+        with vision.PoseLandmarker.create_from_options(options) as landmarker, \
+                vision.PoseLandmarker.create_from_options(again) as second:
             for i, rgb in enumerate(frames):
-                image = mp.Image(image_format=mp.ImageFormat.SRGB, data=np.ascontiguousarray(rgb[..., :3]))
-                result = landmarker.detect_for_video(image, int(round(i * step_ms)))
-                masks = result.segmentation_masks or []
-                found = []
-                for k, marks in enumerate(result.pose_landmarks):
-                    pts = np.array([[m.x * w, m.y * h] for m in marks], np.float32)
-                    vis = np.array([m.visibility if m.visibility is not None else 0.0 for m in marks], np.float32)
-                    presence = np.array([m.presence or 0.0 for m in marks], np.float32)
-                    joints, conf = from_blazepose(pts, vis)
-                    mask = (masks[k].numpy_view() > self.mask_threshold) if k < len(masks) else np.zeros((h, w), bool)
-                    found.append(Person(mask=np.ascontiguousarray(mask.reshape(h, w)), joints=joints,
-                                        joint_conf=conf, score=float(presence.mean()), source=self.name))
+                rgb = np.ascontiguousarray(rgb[..., :3])
+                image = mp.Image(image_format=mp.ImageFormat.SRGB, data=rgb)
+                found = self._people(landmarker.detect_for_video(image, int(round(i * step_ms))), h, w)
+                if self.second_pass and found:
+                    hidden = np.zeros((h, w), bool)
+                    for p in found:
+                        hidden |= p.mask
+                    hidden = cv2.dilate(hidden.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+                    painted = rgb.copy()
+                    painted[hidden] = np.median(rgb.reshape(-1, 3), axis=0).astype(np.uint8)
+                    more = self._people(second.detect(mp.Image(image_format=mp.ImageFormat.SRGB, data=painted)), h, w)
+                    found += [p for p in more if p.mask.any() and
+                              np.count_nonzero(p.mask & hidden) <= self.max_overlap * np.count_nonzero(p.mask)]
                 people.append(tuple(found))
         return SourceResult(self.name, tuple(people), h, w)
+
+    def _people(self, result, h: int, w: int) -> list[Person]:
+        """Persons of one PoseLandmarker result (landmarks in normalised coords, masks at image size)."""
+        masks = result.segmentation_masks or []
+        found = []
+        for k, marks in enumerate(result.pose_landmarks):
+            pts = np.array([[m.x * w, m.y * h] for m in marks], np.float32)
+            vis = np.array([m.visibility if m.visibility is not None else 0.0 for m in marks], np.float32)
+            presence = np.array([m.presence or 0.0 for m in marks], np.float32)
+            joints, conf = from_blazepose(pts, vis)
+            mask = (masks[k].numpy_view() > self.mask_threshold) if k < len(masks) else np.zeros((h, w), bool)
+            found.append(Person(mask=np.ascontiguousarray(mask.reshape(h, w)), joints=joints, joint_conf=conf,
+                                score=float(presence.mean()), source=self.name))
+        return found
 
 
 @dataclass(frozen=True)
@@ -141,7 +169,6 @@ class SelfieSource:
 
     def detect(self, frames: Sequence[np.ndarray], context: PeopleContext) -> SourceResult:
         mp = _import_mediapipe()
-        import cv2
 
         h, w = frames[0].shape[:2]
         people = []
