@@ -6,7 +6,7 @@ Compares GeometricEngine (weight-free default) with the two baselines, nearest-v
 inpainting of D_pp, on the same inputs. D_pp comes from the real parallax stage (`mcfx.parallax`, DIS flow,
 ground-truth cameras and person masks) when available (`--dpp auto|real`), else from a simulation of its
 known failure modes (`--dpp sim`): GT depth x noise, holes and blurred halos at depth edges, random holes,
-people zeroed. The table says which was used. Prints a markdown table (metrics: mcfx.metrics; temporal:
+people zeroed (static people keep D_pp on 65% of their pixels with high C_ep, walkers get low C_ep). The table says which was used. Prints a markdown table (metrics: mcfx.metrics; temporal:
 median relative reprojection disagreement of static points between consecutive frames, mcfx.engines.temporal).
 """
 
@@ -26,8 +26,12 @@ from mcfx.engines.weight_free import GeometricEngine
 from mcfx.metrics import clip_metrics, format_table
 
 
-def simulate_parallax(depth: np.ndarray, human: np.ndarray, rng: np.random.Generator):
-    """D_pp (H, W) float32 with 0 = invalid, confidence (H, W), C_ep (H, W) from GT depth; see module docstring."""
+def simulate_parallax(depth: np.ndarray, person_ids: np.ndarray, moving: np.ndarray, rng: np.random.Generator):
+    """(D_pp, C, C_ep, D_pp on people) (H, W) float32 from GT depth (0 = invalid); see module docstring.
+
+    Static people (moving[k - 1] False) get D_pp on 65% of their pixels and high C_ep, walkers low C_ep.
+    """
+    human = person_ids > 0
     log_d = np.log(depth)
     gy, gx = np.gradient(log_d)
     edge = np.hypot(gx, gy) > 0.03
@@ -42,7 +46,12 @@ def simulate_parallax(depth: np.ndarray, human: np.ndarray, rng: np.random.Gener
     valid = ~(edge | blobs | people_ring)
     dpp = np.where(valid, noisy, 0).astype(np.float32)
     conf = np.where(valid, np.where(halo, 0.4, 0.9), 0).astype(np.float32)
-    return dpp, conf
+    static_people = np.isin(person_ids, 1 + np.flatnonzero(~np.asarray(moving, bool)))
+    cep = np.where(human, rng.uniform(0.0, 0.6, depth.shape), 1.0)
+    cep = np.where(static_people, 0.95, cep).astype(np.float32)
+    hum_valid = static_people & ~edge & (rng.random(depth.shape) < 0.65)
+    hum_dpp = np.where(hum_valid, noisy, 0).astype(np.float32)
+    return dpp, conf, cep, hum_dpp
 
 
 def build_inputs(clip, indices, mode: str, source_offset: int = 4):
@@ -69,7 +78,7 @@ def build_inputs(clip, indices, mode: str, source_offset: int = 4):
             dpp, conf, cep = pd.depth, pd.confidence, pd.epipolar_confidence
             hum_dpp = np.where(human, pd.depth_unmasked, 0).astype(np.float32)
         else:
-            dpp, conf = simulate_parallax(clip.depth[i], human, rng)
+            dpp, conf, cep, hum_dpp = simulate_parallax(clip.depth[i], clip.person_ids[i], clip.person_moving, rng)
         inputs.append(
             FrameInputs(
                 image=clip.frames[i], parallax_depth=dpp, confidence=conf, human_mask=human,

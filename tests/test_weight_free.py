@@ -231,3 +231,45 @@ def test_epipolar_consistent_walker_with_wrong_parallax_is_not_static():
     assert eng.last_priors[0][0].kind == "contact"
     hm = ids > 0
     assert np.median(np.abs(np.log(out[hm] / gt[hm]))) < 0.05
+
+
+def _synth_inputs(clip, indices, offset=3):
+    """FrameInputs from the real parallax stage (DIS flow, GT cameras and masks) on a synthetic clip."""
+    from mcfx.parallax import SourceView, frame_parallax
+
+    out = []
+    for i in indices:
+        hm = clip.person_ids[i] > 0
+        srcs = [SourceView(j, clip.frames[j], clip.cameras[j]) for j in (i - offset, i + offset)]
+        pd = frame_parallax(clip.frames[i], clip.cameras[i], srcs, hm)
+        out.append(
+            FrameInputs(
+                image=clip.frames[i], parallax_depth=pd.depth, confidence=pd.confidence, human_mask=hm,
+                keypoints_img=np.zeros(hm.shape, np.int32), camera=clip.cameras[i],
+                epipolar_confidence=pd.epipolar_confidence,
+                human_parallax_depth=np.where(hm, pd.depth_unmasked, 0).astype(np.float32), index=i,
+            )
+        )
+    return out
+
+
+@pytest.mark.slow
+def test_synthetic_clip_with_walkers_beats_baselines(small_synth_clip):
+    """Real D_pp (mcfx.parallax) on the small synthetic clip (two walkers, hand-held camera), 6 frames."""
+    clip = small_synth_clip
+    assert clip.person_moving.any()
+    idx = list(range(3, 21, 3))
+    frames = _synth_inputs(clip, idx)
+    gts = [clip.depth[i] for i in idx]
+    hms = [f.human_mask for f in frames]
+    ours = GeometricEngine().predict(frames)
+    assert all(o.shape == g.shape and o.dtype == np.float32 and np.all(o > 0) for o, g in zip(ours, gts))
+    m = clip_metrics(ours, gts, hms)
+    near = clip_metrics(NearestFillEngine().predict(frames), gts, hms)
+    inp = clip_metrics(InpaintEngine().predict(frames), gts, hms)
+    # measured (seed 0): ours si-hum 0.16 / si-inter 0.15 / si-env 0.062; baselines 0.62-0.63 / 0.64-0.65 /
+    # 0.078-0.083. Margins: at least 2.5x better on people, not worse on the environment.
+    assert m.si_hum < min(near.si_hum, inp.si_hum) / 2.5
+    assert m.si_inter < min(near.si_inter, inp.si_inter) / 2.5
+    assert m.si_env <= min(near.si_env, inp.si_env)
+    assert m.rmse < 0.5 * min(near.rmse, inp.rmse)

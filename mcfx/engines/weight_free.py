@@ -183,7 +183,7 @@ def wls_complete(
     sigma: float = 0.06,
     cut: float = 1e-4,
     coarse: int = 4,
-    tol: float = 1e-5,
+    tol: float = 1e-4,
     max_iter: int = 500,
 ) -> np.ndarray:
     """Edge-aware weighted least squares: argmin_x sum w (x - y)^2 + smoothness * sum a_pq (x_p - x_q)^2.
