@@ -11,5 +11,10 @@ GENERATOR_VERSION = 1
 from mcfx.synth.config import CAMERA_MOTIONS, SceneConfig  # noqa: E402
 from mcfx.synth.clip import SynthClip, generate_clip  # noqa: E402
 from mcfx.synth.people import JOINT_NAMES  # noqa: E402
+from mcfx.synth.config import source_digest  # noqa: E402
+
+# The source this process imported (hashed right after importing it, not at cache time: a cache written by a
+# process that loaded older code must not be filed under the newer code's key).
+SOURCE_DIGEST = source_digest()
 
 __all__ = ["SceneConfig", "SynthClip", "generate_clip", "JOINT_NAMES", "CAMERA_MOTIONS", "GENERATOR_VERSION"]

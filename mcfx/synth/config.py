@@ -69,9 +69,16 @@ class SceneConfig:
     def key(self) -> str:
         """Short hash of the config and of the generator's source code, for on-disk caches: any edit to
         mcfx/synth changes it, so a cache never serves a clip that the current code would not produce."""
-        from mcfx.synth import GENERATOR_VERSION
+        from mcfx.synth import GENERATOR_VERSION, SOURCE_DIGEST
 
         h = hashlib.sha256(json.dumps({"v": GENERATOR_VERSION, **self.to_dict()}, sort_keys=True).encode())
-        for src in sorted(Path(__file__).parent.glob("*.py")):
-            h.update(src.read_bytes())
+        h.update(SOURCE_DIGEST.encode())
         return h.hexdigest()[:16]
+
+
+def source_digest() -> str:
+    """Hash of the generator's source files (mcfx/synth/*.py) as they are on disk now."""
+    h = hashlib.sha256()
+    for src in sorted(Path(__file__).parent.glob("*.py")):
+        h.update(src.read_bytes())
+    return h.hexdigest()
