@@ -250,15 +250,20 @@ def fuse_candidates(
     sources lower it.
     """
     valid = (confidences >= min_confidence) & (depths > 0) & np.isfinite(depths)
-    wts = np.where(valid, confidences, 0.0).astype(np.float64)
-    logd = np.log(np.where(valid, depths, 1.0))
-    order = np.argsort(np.where(valid, logd, np.inf), axis=0)
-    ls = np.take_along_axis(logd, order, 0)
-    ws = np.take_along_axis(wts, order, 0)
-    total = ws.sum(0)
-    cum = np.cumsum(ws, 0)
-    pick = np.argmax(cum >= 0.5 * total[None] - 1e-12, axis=0)
-    med = np.take_along_axis(ls, pick[None], 0)[0]
+    wts = np.where(valid, confidences, 0.0).astype(np.float32)
+    logd = np.log(np.where(valid, depths, 1.0)).astype(np.float32)
+    total = wts.sum(0)
+    half = 0.5 * total - 1e-6
+    # Weighted (lower) median = the smallest candidate whose "weight at or below it" reaches half the total.
+    # K is small (a few sources), so K^2 comparisons beat sorting along the candidate axis.
+    med = np.full(total.shape, np.inf, np.float32)
+    for k in range(len(logd)):
+        at_or_below = np.zeros_like(total)
+        for j in range(len(logd)):
+            at_or_below += np.where(logd[j] <= logd[k], wts[j], 0.0)
+        is_med = valid[k] & (at_or_below >= half)
+        med = np.where(is_med & (logd[k] < med), logd[k], med)
+    med = np.where(np.isfinite(med), med, 0.0)
     agree = valid & (np.abs(logd - med[None]) <= np.log1p(agreement))
     agree_w = np.where(agree, wts, 0.0)
     share = np.divide(agree_w.sum(0), total, out=np.zeros_like(total), where=total > 0)
