@@ -96,6 +96,41 @@ def evaluate(name, frames, gts, maps, rows, fps=24.0):
     for label, masks in out.items():
         rows.append((name, label, float(np.mean([iou(m, g) for m, g in zip(masks, gts)])),
                      float(np.mean([iou_main(m, g) for m, g in zip(masks, gts)])), ms[label]))
+    return results
+
+
+def keypoint_scores(result, clip) -> tuple[float, float, float]:
+    """(person recall, PCK@0.1 of the person's box height, left/right swap rate) of a learned SourceResult
+    against the synthetic clip's 2-D joints. A GT person is matched to the detection whose mask overlaps it
+    most (IoU >= 0.3); PCK counts visible in-image joints within 0.1 x box height; a pair is swapped when
+    exchanging the detected left and right joints brings both closer to the truth."""
+    from mcfx.people.keypoints import FLIP_JOINTS, JOINT_NAMES, from_named
+
+    found = total = hits = joints = pairs = swaps = 0
+    for t in range(clip.n_frames):
+        for k in range(clip.joints2d.shape[1]):
+            gt_mask = clip.person_ids[t] == k + 1
+            if gt_mask.sum() < 500:
+                continue
+            total += 1
+            best = max(result.people[t], key=lambda p: iou(p.mask, gt_mask), default=None)
+            if best is None or iou(best.mask, gt_mask) < 0.3 or not best.has_joints:
+                continue
+            found += 1
+            gj, gv = from_named(clip.joint_names, clip.joints2d[t, k], clip.joint_visible[t, k])
+            rows = np.flatnonzero(gt_mask.any(axis=1))
+            tol = 0.1 * (rows[-1] - rows[0] + 1)
+            ok = (gv > 0) & np.isfinite(best.joints).all(axis=1)
+            err = np.linalg.norm(best.joints - gj, axis=1)
+            joints += ok.sum()
+            hits += (err[ok] <= tol).sum()
+            for j, name in enumerate(JOINT_NAMES):
+                o = FLIP_JOINTS[j]
+                if name.startswith("right_") and ok[j] and ok[o] and np.linalg.norm(gj[j] - gj[o]) > tol:
+                    pairs += 1
+                    swapped = np.linalg.norm(best.joints[o] - gj[j]) + np.linalg.norm(best.joints[j] - gj[o])
+                    swaps += swapped < err[j] + err[o]
+    return found / max(total, 1), hits / max(joints, 1), swaps / max(pairs, 1)
 
 
 def main() -> None:
@@ -105,6 +140,7 @@ def main() -> None:
     ap.add_argument("--no-synth", action="store_true")
     args = ap.parse_args()
     rows: list[tuple[str, str, float, float, float]] = []
+    kp_rows: list[tuple[str, float, float, float]] = []
     if (SHARED / "data" / "davis2016").exists():
         for seq in DAVIS:
             frames, gts = load_davis(seq, args.frames)
@@ -119,12 +155,20 @@ def main() -> None:
             cams = clip.cameras
             frames = list(clip.frames)
             maps = c_ep_maps(frames, lambda a, b: fundamental_matrix(cams[a], cams[b]))
-            evaluate(f"synth seed {cfg.seed} ({cfg.n_people} people, {cfg.camera_motion})", frames,
-                     clip.person_ids > 0, maps, rows, fps=clip.fps)
+            name = f"synth seed {cfg.seed} ({cfg.n_people} people, {cfg.camera_motion})"
+            results = evaluate(name, frames, clip.person_ids > 0, maps, rows, fps=clip.fps)
+            if "learned" in results:
+                kp_rows.append((name, *keypoint_scores(results["learned"], clip)))
     print("| clip | source | mean IoU (all) | mean IoU (main person) | ms/frame |")
     print("|---|---|---|---|---|")
     for clip, label, a, m, t in rows:
         print(f"| {clip} | {label} | {a:.3f} | {m:.3f} | {t:.1f} |")
+    if kp_rows:
+        print()
+        print("| clip | people found (learned) | joint PCK@0.1 | left/right swapped pairs |")
+        print("|---|---|---|---|")
+        for clip_name, rec, pck, swap in kp_rows:
+            print(f"| {clip_name} | {rec:.2f} | {pck:.2f} | {swap:.2f} |")
     moving = [r for r in rows if r[0] in ("DAVIS hike", "DAVIS lucia", "DAVIS parkour", "DAVIS dance-twirl")]
     print()
     for label in dict.fromkeys(r[1] for r in moving):

@@ -8,7 +8,7 @@ zero or more `Person` detections: an instance mask, and the 18 joints where it k
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol, Sequence
+from typing import Callable, Protocol, Sequence
 
 import numpy as np
 
@@ -67,10 +67,16 @@ class PeopleContext:
 
     epipolar_confidence: per frame (H, W) float32 C_ep in [0, 1] (NaN = unknown), from the parallax stage.
     fps: frame rate (timestamps for video-mode detectors).
+    on_frame: called once per processed frame by slow sources (progress reporting); None = nothing.
     """
 
     epipolar_confidence: Sequence[np.ndarray | None] | None = None
     fps: float = 24.0
+    on_frame: Callable[[], None] | None = None
+
+    def frame_done(self) -> None:
+        if self.on_frame is not None:
+            self.on_frame()
 
 
 class MaskSource(Protocol):

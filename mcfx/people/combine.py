@@ -147,10 +147,10 @@ def run_people(frames: Sequence[np.ndarray], sources: Sequence, context: PeopleC
     context = context or PeopleContext()
     results = []
     for source in sources:
-        with progress.stage(f"people:{source.name}", total=1) as tick:
-            results.append(source.detect(frames, context))
-            tick.advance()
-    with progress.stage("people:combine", total=1) as tick:
+        with progress.stage(f"people: {source.name}", total=len(frames)) as tick:
+            results.append(source.detect(frames, replace(context, on_frame=tick.advance)))
+            tick.advance(len(frames) - tick.done)  # sources that do not report per frame
+    with progress.stage("people: combine", total=1) as tick:
         out = combine(results, frames, params, flow_backend)
         tick.advance()
     return out

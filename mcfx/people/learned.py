@@ -138,6 +138,7 @@ class MediapipeSource:
                     found += [p for p in more if p.mask.any() and
                               np.count_nonzero(p.mask & hidden) <= self.max_overlap * np.count_nonzero(p.mask)]
                 people.append(tuple(found))
+                context.frame_done()
         return SourceResult(self.name, tuple(people), h, w)
 
     def _people(self, result, h: int, w: int) -> list[Person]:
@@ -177,4 +178,5 @@ class SelfieSource:
                 matte = seg.process(np.ascontiguousarray(rgb[..., :3])).segmentation_mask > self.threshold
                 n, comp = cv2.connectedComponents(matte.astype(np.uint8), connectivity=8)
                 people.append(tuple(Person(mask=comp == c, source=self.name) for c in range(1, n)))
+                context.frame_done()
         return SourceResult(self.name, tuple(people), h, w)

@@ -162,7 +162,7 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
         context = PeopleContext(epipolar_confidence=maps, fps=ws.fps)
     stage.begin(force=force)
     result = run_people(frames, built, context, params, progress)
-    with progress.stage("people:write", total=n) as tick:
+    with progress.stage("people: write", total=n) as tick:
         for i in range(n):
             atomic_write_image(ws.people_path(i), (result.masks[i] * 255).astype(np.uint8))
             tick.advance()
