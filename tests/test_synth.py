@@ -300,3 +300,17 @@ def test_shadows_noise_and_empty_room():
     empty = generate_clip(SceneConfig(**{**base, "n_people": 0, "static_people": 0}))
     assert not empty.person_ids.any() and empty.joints3d.shape == (2, 0, 18, 3)
     assert np.array_equal(empty.depth, empty.background_depth) and np.array_equal(empty.frames, empty.background)
+
+
+def test_foreground_objects_occlude_people():
+    base = dict(n_frames=8, width=192, height=108, seed=0, n_people=2)
+    open_room = generate_clip(SceneConfig(**base))
+    cluttered = generate_clip(SceneConfig(**base, foreground_objects=2))
+    # same room, people and camera; the objects only ever add something in front
+    assert np.array_equal(open_room.world_to_cam, cluttered.world_to_cam)
+    assert np.array_equal(open_room.joints3d, cluttered.joints3d)
+    assert (cluttered.depth <= open_room.depth + 1e-6).all() and (cluttered.depth < open_room.depth - 0.1).mean() > 0.02
+    names = cluttered.joint_names
+    ankles = [names.index("right_ankle"), names.index("left_ankle")]
+    assert cluttered.joint_visible[:, :, ankles].sum() < open_room.joint_visible[:, :, ankles].sum()
+    assert (cluttered.person_ids > 0).sum() < (open_room.person_ids > 0).sum()

@@ -25,6 +25,8 @@ class SceneConfig:
     jitter scales the hand-held shake (0 = none). fov_deg is the horizontal field of view.
     shadows darkens the floor under each person (soft contact shadows; frames only, so frames differ from
     background there). noise adds Gaussian sensor noise of that standard deviation (8-bit levels) to frames.
+    foreground_objects puts that many low pieces of furniture between the camera and the people's corridor
+    (z 1.9-2.7 m), so people's feet and legs are sometimes hidden behind furniture.
     """
 
     n_frames: int = 60
@@ -43,6 +45,7 @@ class SceneConfig:
     supersample: int = 2
     shadows: bool = False
     noise: float = 0.0
+    foreground_objects: int = 0
 
     def __post_init__(self):
         if self.camera_motion not in CAMERA_MOTIONS:
@@ -53,6 +56,8 @@ class SceneConfig:
             raise ValueError("supported: 0-4 walking people and 0-3 static people")
         if not 10.0 <= self.fov_deg <= 120.0:
             raise ValueError("fov_deg must be within 10-120 degrees")
+        if not 0 <= self.foreground_objects <= 4:
+            raise ValueError("foreground_objects must be within 0-4")
         if self.noise < 0:
             raise ValueError("noise must be >= 0")
         if self.supersample < 1:

@@ -344,6 +344,18 @@ def build_scene(cfg: SceneConfig) -> Scene:
     # a floor lamp or plant pole in a corner
     b.capsule([-W / 2 + 0.35, 0.0, D - back_depth - 0.35], 0.05, room_rng.uniform(1.2, 1.7),
               _colour(room_rng, val=(0.3, 0.6)), mesh.STYLE_GENERIC)
+    if cfg.foreground_objects:
+        # own random stream: the rest of the room stays as it is without them
+        fg = _Builder(np.random.default_rng([cfg.seed, 5]))
+        fg.n = 500
+        slots = np.linspace(-1.6, 1.6, cfg.foreground_objects + 1)
+        for k in range(cfg.foreground_objects):
+            w = fg.rng.uniform(0.5, min(1.0, slots[k + 1] - slots[k] - 0.1))
+            x0 = fg.rng.uniform(slots[k], slots[k + 1] - w)
+            kind = ["cabinet", "boxes", "table"][int(fg.rng.integers(3))]
+            _furniture_item(fg, kind, x0, x0 + w, fg.rng.uniform(0.4, 0.65), True, fg.rng.uniform(2.3, 2.7), -1.0)
+        b.parts.extend(fg.parts)
+        b.boxes.extend(fg.boxes)
     people = _people(cfg, people_rng, W)
     K = intrinsics(cfg.width, cfg.height, cfg.fov_deg)
     poses = _camera_path(cfg, cam_rng)
