@@ -205,8 +205,13 @@ def pair_parallax(
     fb = np.where(outside, np.inf, fb)
 
     T = relative_pose(ref, src)
-    gamma, _ = epipolar_residual(fundamental_matrix(ref, src), uv, q)
+    F = fundamental_matrix(ref, src)
+    gamma, _ = epipolar_residual(F / max(float(np.linalg.norm(F)), 1e-300), uv, q)  # F is defined up to scale
     depth = triangulate_ref_depth(ref.K, src.K, T, uv, q)
+    # A baseline at rounding-noise level (a pure rotation solved in floating point) is no baseline: its
+    # "epipolar lines" point anywhere, and anything that moves would triangulate with a large ray angle.
+    if np.linalg.norm(src.center - ref.center) <= 1e-9 * max(np.linalg.norm(src.center), np.linalg.norm(ref.center)):
+        depth = np.full((h, w), np.nan)
     Ki = np.linalg.inv(ref.K)
     z = np.nan_to_num(depth, nan=0.0)
     points = np.stack([(Ki[0, 0] * uv[..., 0] + Ki[0, 1] * uv[..., 1] + Ki[0, 2]) * z,

@@ -364,3 +364,16 @@ def test_parallax_command_without_cameras_says_what_to_run(small_synth_clip, tmp
     result = CliRunner().invoke(main, ["parallax", str(video), "-o", str(tmp_path / "ws"), "-q"])
     assert result.exit_code == 2
     assert "cameras.json" in result.output and "mcfx cameras" in result.output
+
+
+def test_rotating_camera_clip_gives_almost_no_valid_parallax():
+    from mcfx.synth import SceneConfig
+    from tests.conftest import cached_clip
+
+    clip = cached_clip(SceneConfig(n_frames=12, width=256, height=144, seed=1, n_people=1, camera_motion="rotation",
+                                   rotation_deg=10.0))
+    r = 5
+    views = [SourceView(s, clip.frames[s], clip.cameras[s]) for s in (1, 9, 11)]
+    res = frame_parallax(clip.frames[r], clip.cameras[r], views, None, DISFlow("medium"))
+    assert res.coverage < 0.02
+    assert res.confidence_unmasked.max() < 0.25
