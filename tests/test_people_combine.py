@@ -182,6 +182,14 @@ def test_cli_people_with_mattes_writes_public_layout(tmp_path):
     assert out.dtype == np.uint8 and set(np.unique(out)) <= {0, 255}
     assert np.array_equal(out > 127, gt)
     assert (ws / "people" / "keypoints.json").exists() and (ws / "people_preview.mp4").exists()
+    # An edited matte invalidates the cached stage.
+    import os
+    cv2.imwrite(str(mattes / "00003.png"), np.zeros((480, 854), np.uint8))
+    os.utime(mattes / "00003.png", ns=(1, 1))
+    res = CliRunner().invoke(main, ["people", str(clip), "-o", str(ws), "--mattes", str(mattes), "--dilate", "0",
+                                    "--preview", "-q"])
+    assert res.exit_code == 0, res.output
+    assert not cv2.imread(str(ws / "people" / "00003.png"), cv2.IMREAD_UNCHANGED).any()
     bad = CliRunner().invoke(main, ["people", str(clip), "-o", str(tmp_path / "ws2"), "--mattes",
                                     str(tmp_path / "missing"), "-q"])
     assert bad.exit_code != 0 and "does not exist" in bad.output

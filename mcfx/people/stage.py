@@ -119,6 +119,16 @@ def build_sources(names: Sequence[str], mattes: str | Path | None, progress: Pro
     return sources
 
 
+def _mattes_key(path: Path) -> str:
+    """Fingerprint of a matte folder or video (names, sizes, modification times): edited mattes re-run the stage."""
+    import hashlib
+
+    path = path.resolve()
+    files = sorted(p for p in path.iterdir() if p.is_file()) if path.is_dir() else [path] if path.exists() else []
+    blob = json.dumps([str(path)] + [[p.name, p.stat().st_size, p.stat().st_mtime_ns] for p in files])
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
 def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[str] = ("learned", "motion"),
                         params: CombineParams = CombineParams(), force: bool = False, preview: bool = False,
                         progress: Progress | None = None, stage_name: str = "people") -> dict:
@@ -139,10 +149,7 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
     names = [s for s in sources if s != "motion" or have_parallax]
     if "motion" in sources and not have_parallax:
         progress.message("people: motion source skipped (run `mcfx parallax` first to enable it)")
-    mattes_key = None
-    if mattes is not None:
-        mp = Path(mattes).resolve()
-        mattes_key = [str(mp), mp.stat().st_mtime if mp.exists() else None]
+    mattes_key = _mattes_key(Path(mattes)) if mattes is not None else None
     stage_params = {"sources": names, "mattes": mattes_key, "combine": asdict(params), "version": 1}
     stage = ws.stage(stage_name, stage_params, depends_on=["parallax"] if "motion" in names else [],
                      outputs=["people", "people_preview.mp4"])
