@@ -16,11 +16,13 @@ SMALL_SYNTH_CONFIG = SceneConfig(n_frames=24, width=256, height=144, seed=0, n_p
 
 
 def cached_clip(config: SceneConfig) -> SynthClip:
-    """Generate a clip once and keep it under tests/.cache/, keyed by the config and the generator's source
-    (see SceneConfig.key). A file lock makes parallel test workers wait for one generation."""
+    """Generate a clip once and keep it under tests/.cache/ as synth-<config>-<generator source>.npz (see
+    SceneConfig.key), deleting versions made by older generator code. A file lock makes parallel test
+    workers wait for one generation."""
     CACHE_DIR.mkdir(parents=True, exist_ok=True)
-    path = CACHE_DIR / f"synth-{config.key()}.npz"
-    with open(CACHE_DIR / f"synth-{config.key()}.lock", "w") as lock:
+    prefix = f"synth-{config.key(include_source=False)}"
+    path = CACHE_DIR / f"{prefix}-{config.key()}.npz"
+    with open(CACHE_DIR / f"{prefix}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if path.exists():
             try:
@@ -29,6 +31,9 @@ def cached_clip(config: SceneConfig) -> SynthClip:
                 path.unlink(missing_ok=True)
         clip = generate_clip(config)
         clip.save(path)
+        for old in CACHE_DIR.glob(f"{prefix}-*.npz"):
+            if old != path:
+                old.unlink(missing_ok=True)
         return clip
 
 

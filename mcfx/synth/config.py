@@ -71,13 +71,14 @@ class SceneConfig:
         names = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in d.items() if k in names})
 
-    def key(self) -> str:
-        """Short hash of the config and of the generator's source code, for on-disk caches: any edit to
-        mcfx/synth changes it, so a cache never serves a clip that the current code would not produce."""
+    def key(self, include_source: bool = True) -> str:
+        """Short hash of the config and (by default) of the generator's source code, for on-disk caches: any
+        edit to mcfx/synth changes it, so a cache never serves a clip that the current code would not produce."""
         from mcfx.synth import GENERATOR_VERSION, SOURCE_DIGEST
 
         h = hashlib.sha256(json.dumps({"v": GENERATOR_VERSION, **self.to_dict()}, sort_keys=True).encode())
-        h.update(SOURCE_DIGEST.encode())
+        if include_source:
+            h.update(SOURCE_DIGEST.encode())
         return h.hexdigest()[:16]
 
 
