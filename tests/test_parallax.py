@@ -377,3 +377,37 @@ def test_rotating_camera_clip_gives_almost_no_valid_parallax():
     res = frame_parallax(clip.frames[r], clip.cameras[r], views, None, DISFlow("medium"))
     assert res.coverage < 0.02
     assert res.confidence_unmasked.max() < 0.25
+
+
+def test_sources_from_pairs_orders_by_baseline_times_overlap():
+    from mcfx.parallax import sources_from_pairs
+
+    rows = [{"ref": 5, "src": 6, "baseline": 0.1, "overlap": 0.9}, {"ref": 5, "src": 9, "baseline": 0.4, "overlap": 0.7},
+            {"ref": 5, "src": 1, "baseline": 0.5, "overlap": 0.65}, {"ref": 5, "src": 9, "baseline": 0.4, "overlap": 0.7},
+            {"ref": 7, "src": 8, "baseline": 0.2, "overlap": 0.8}]
+    assert sources_from_pairs(rows, 2) == {5: [1, 9], 7: [8]}
+    assert sources_from_pairs(rows, 5) == {5: [1, 9, 6], 7: [8]}
+
+
+def test_occlusion_confidence_ramps_away_from_failed_checks():
+    from mcfx.parallax import occlusion_confidence
+
+    fb = np.zeros((20, 40), np.float32)
+    fb[:, 20] = 3.0  # an occlusion column
+    fb[:, 0] = np.inf  # flow leaving the image is not an occlusion
+    c = occlusion_confidence(fb, 1.0, 4.0)
+    assert c[:, 20].max() == 0.0 and c[:, 22] == pytest.approx(0.5, abs=0.05) and c[:, 26:].min() == 1.0
+    assert c[:, 1:10].min() == 1.0
+
+
+def test_preview_frame_layout():
+    from mcfx.parallax import preview_frame
+
+    T = _pose([0.005, -0.02, 0.0], [-0.2, 0.03, 0.02])
+    ref_rgb, src_rgb, _ = _plane_pair(T)
+    res = frame_parallax(ref_rgb, REF, [SourceView(1, src_rgb, Camera(K, T))], None, DISFlow("fast"))
+    view = preview_frame(ref_rgb, res)
+    assert view.shape == (H, 3 * W, 3) and view.dtype == np.uint8
+    assert np.array_equal(view[:, :W], ref_rgb)
+    invalid = res.depth == 0
+    assert (view[:, W : 2 * W][invalid] == 0).all() and (view[:, 2 * W :][~invalid] > 0).any()
