@@ -5,6 +5,9 @@ from __future__ import annotations
 import click
 
 from mcfx.cli.common import clip_argument, emit, fps_option, make_progress, output_options, workspace_option
+from mcfx.people.learned import INSTALL_HINT, learned_available
+
+_LEARNED_STATE = "installed" if learned_available() else f"NOT INSTALLED; install: {INSTALL_HINT}"
 
 
 @click.command("people")
@@ -16,7 +19,8 @@ from mcfx.cli.common import clip_argument, emit, fps_option, make_progress, outp
                    "white = person. They replace the automatic masks.")
 @click.option("--sources", default="learned,motion", show_default=True,
               help="Automatic sources, comma-separated: learned (mediapipe BlazePose, optional install), selfie "
-                   "(mediapipe selfie matte), motion (epipolar violations; needs `mcfx parallax` first).")
+                   "(mediapipe selfie matte), motion (epipolar violations; needs `mcfx parallax` first). "
+                   f"mediapipe: {_LEARNED_STATE}.")
 @click.option("--dilate", "dilate_px", type=click.IntRange(0, 50), default=2, show_default=True,
               help="Grow the final masks by this many pixels (at working resolution).")
 @click.option("--max-gap", type=click.IntRange(0, 100), default=5, show_default=True,
