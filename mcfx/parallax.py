@@ -366,14 +366,34 @@ def clip_parallax(
     progress = progress or Progress(quiet=True)
     backend = backend or DISFlow(params.flow_preset)
     refs = sorted(sources_of)
+    # Flow a -> b of ref a is the backward flow of ref b when b uses a as a source (symmetric pairs are
+    # the rule), so keep flows that a later reference can reuse and drop them once it has passed.
+    cache: dict[tuple[int, int], np.ndarray] = {}
+    uses = {(s, r) for r in refs for s in sources_of[r]}  # (source, reference)
+
+    def flow(a: int, b: int, r: int) -> np.ndarray:
+        f = cache.pop((a, b), None)
+        if f is None:
+            f = backend.flow(frames[a], frames[b])
+        other = b if a == r else a
+        if other > r and (r, other) in uses:  # the later reference `other` will need this flow again
+            cache[(a, b)] = f
+        return f
+
     with progress.stage("parallax", total=len(refs)) as tick:
         for r in refs:
-            srcs = [SourceView(s, frames[s], cameras[s]) for s in sources_of[r] if cameras[s] is not None]
+            srcs = [s for s in sources_of[r] if cameras[s] is not None]
             if cameras[r] is None or not srcs:
                 tick.advance()
                 continue
-            mask = None if human_masks is None else human_masks[r]
-            yield r, frame_parallax(frames[r], cameras[r], srcs, mask, backend, params)
+            for s in srcs:
+                if np.asarray(frames[s]).shape[:2] != np.asarray(frames[r]).shape[:2]:
+                    raise ValueError(f"frame {s} differs in size from frame {r}")
+            pairs = [pair_parallax(cameras[r], cameras[s], flow(r, s, r), flow(s, r, r), params) for s in srcs]
+            mask = None if human_masks is None or human_masks[r] is None else np.asarray(human_masks[r]) > 0
+            for key in [k for k in cache if max(k) <= r]:
+                del cache[key]
+            yield r, combine_pairs(pairs, srcs, mask, params)
             tick.advance()
 
 
@@ -415,7 +435,7 @@ def sources_from_pairs(pairs: Sequence[dict], n_sources: int) -> dict[int, list[
 
 
 def run_workspace_stage(ws, params: ParallaxParams = ParallaxParams(), n_sources: int = 3, force: bool = False,
-                        preview: bool = False, progress: Progress | None = None) -> dict:
+                        preview: bool = False, progress: Progress | None = None, mask_stage: str = "people") -> dict:
     """The parallax stage on a clip workspace: reads frames, cameras.json, pairs.json (and person masks when
     the people stage has run), writes parallax/%05d.npz (resuming frame by frame) and optionally
     parallax_preview.mp4. Returns a summary dict (frames, coverage, coverage_single, preview)."""
@@ -433,10 +453,12 @@ def run_workspace_stage(ws, params: ParallaxParams = ParallaxParams(), n_sources
     cams = ws.load_cameras()
     cameras = [c if f.get("registered", True) else None for c, f in zip(cams, cams_json)]
     sources_of = sources_from_pairs(ws.load_pairs(), n_sources)
-    people_done = bool(ws.manifest["stages"].get("people", {}).get("complete"))
+    # mask_stage: the people stage whose masks zero human pixels. `mcfx depth` passes its first people pass
+    # ("people_initial", no motion source) because the final people pass reads this stage's C_ep.
+    people_done = bool(ws.manifest["stages"].get(mask_stage, {}).get("complete"))
     masks = [ws.load_people_mask(i) for i in range(ws.n_frames)] if people_done else None
     stage = ws.stage("parallax", {"params": asdict(params), "masks": masks is not None, "n_sources": n_sources},
-                     depends_on=["pairs"] + (["people"] if people_done else []), outputs=["parallax"])
+                     depends_on=["pairs"] + ([mask_stage] if people_done else []), outputs=["parallax"])
     if stage.done and not force:
         progress.message("parallax: cached")
     else:

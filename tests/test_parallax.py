@@ -411,3 +411,28 @@ def test_preview_frame_layout():
     assert np.array_equal(view[:, :W], ref_rgb)
     invalid = res.depth == 0
     assert (view[:, W : 2 * W][invalid] == 0).all() and (view[:, 2 * W :][~invalid] > 0).any()
+
+
+def test_clip_parallax_reuses_symmetric_flows_and_matches_frame_parallax(small_synth_clip):
+    from mcfx.parallax import clip_parallax
+
+    clip = small_synth_clip
+
+    class Counting:
+        def __init__(self):
+            self.calls, self.inner = 0, DISFlow("fast")
+
+        def flow(self, a, b):
+            self.calls += 1
+            return self.inner.flow(a, b)
+
+    sources_of = {r: [s for s in (r - 3, r + 3) if 0 <= s < 12] for r in range(12)}
+    counting = Counting()
+    results = dict(clip_parallax(clip.frames, clip.cameras, sources_of, None, counting))
+    n_pairs = sum(len(v) for v in sources_of.values())
+    assert sorted(results) == list(range(12))
+    assert counting.calls == n_pairs  # each unordered pair's two flows computed once, not twice
+    r = 7
+    direct = frame_parallax(clip.frames[r], clip.cameras[r],
+                            [SourceView(s, clip.frames[s], clip.cameras[s]) for s in sources_of[r]], None, DISFlow("fast"))
+    assert np.array_equal(direct.depth, results[r].depth) and results[r].sources == (4, 10)
