@@ -187,7 +187,7 @@ class VideoWriter:
             audio = str(audio_from)
         self._gen = imageio_ffmpeg.write_frames(
             str(self._tmp), self._even, fps=float(fps), codec="libx264", pix_fmt_out="yuv420p", quality=quality,
-            macro_block_size=1, audio_path=audio, audio_codec="aac" if audio else None,
+            macro_block_size=1, audio_path=audio, ffmpeg_log_level="error", audio_codec="aac" if audio else None,
             output_params=["-shortest", "-movflags", "+faststart"] if audio else ["-movflags", "+faststart"],
         )
         self._gen.send(None)
@@ -210,6 +210,9 @@ class VideoWriter:
         finally:
             self._gen = None
         if keep and self.n_written > 0:
+            from mcfx.workspace import default_file_mode
+
+            os.chmod(self._tmp, default_file_mode())
             os.replace(self._tmp, self.path)
         else:
             self._tmp.unlink(missing_ok=True)
