@@ -19,7 +19,7 @@ import numpy as np
 
 from mcfx.flow import PRESETS, DISFlow
 from mcfx.geometry import backproject, pixel_grid, project, relative_pose, transform_points
-from mcfx.parallax import ParallaxParams, SourceView, combine_pairs, pair_parallax
+from mcfx.parallax import ParallaxParams, SourceView, clip_parallax, combine_pairs, frame_parallax, pair_parallax
 from mcfx.synth import SceneConfig, generate_clip
 
 
@@ -124,6 +124,21 @@ def main() -> None:
     dt_fuse, _ = timed(lambda: combine_pairs(pairs, srcs, clip.person_ids[r] > 0, base))
     print(f"\nGeometry + confidence: {dt_pair / len(srcs) * 1e3:.1f} ms per pair; fusion of {len(srcs)}: "
           f"{dt_fuse * 1e3:.1f} ms.")
+
+    # ---- whole-clip iteration: symmetric pairs share their flows
+    span = range(args.gap, n - args.gap)
+    sources_of = {r: [s for s in (r - args.gap, r + args.gap) if 0 <= s < n] for r in span}
+    t0 = time.perf_counter()
+    for r in span:
+        frame_parallax(clip.frames[r], clip.cameras[r], [SourceView(s, clip.frames[s], clip.cameras[s])
+                                                          for s in sources_of[r]], None, be, base)
+    t_frame = (time.perf_counter() - t0) / len(span)
+    t0 = time.perf_counter()
+    for _ in clip_parallax(clip.frames, clip.cameras, sources_of, None, be, base):
+        pass
+    t_clip = (time.perf_counter() - t0) / len(span)
+    print(f"Per frame with sources r-{args.gap}, r+{args.gap} (medium): frame_parallax {t_frame * 1e3:.0f} ms, "
+          f"clip_parallax {t_clip * 1e3:.0f} ms ({t_clip / t_frame:.2f}x, flows of symmetric pairs reused).")
 
 
 if __name__ == "__main__":
