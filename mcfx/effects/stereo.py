@@ -59,6 +59,8 @@ class StereoParams:
     fill_stride: fill sources are snapped to every fill_stride-th frame, so consecutive frames reuse
         the same cached source meshes.
     fill_mesh_scale: resolution of the fill sources' meshes relative to the depth maps.
+    fill_max_scale: fill sources are rendered at most this many times the depth resolution, then upsampled
+        (at 2x, 1080p from 512 depth lost 0.4 dB for 13 % speed; 4x keeps 1080p exact, caps 4K).
     max_stretch: relative depth step between neighbouring depth pixels treated as an occlusion edge.
     """
 
@@ -68,6 +70,7 @@ class StereoParams:
     fill_offsets: tuple[int, ...] = (3, -3, 6, -6, 10, -10, 15, -15)
     fill_stride: int = 3
     fill_mesh_scale: float = 0.5
+    fill_max_scale: float = 4.0
     max_stretch: float = 0.05
 
 
@@ -291,6 +294,25 @@ class EyeRenderer:
         with self._ctx:
             return self._render(i, eye, size, fill)
 
+    def _fill_render(self, j: int, eye: Camera, size: tuple[int, int]):
+        """Fill source j seen from `eye`: colour (H, W, 3), depth (H, W), usable (H, W) bool (valid and
+        not a person). Rendered at most `fill_max_scale` x the depth resolution and upsampled: fills
+        cover small gaps, and reading back full-size float buffers dominates the time at large sizes."""
+        d_h, d_w = self.clip.depth(j).shape
+        scale = min(1.0, self.params.fill_max_scale * max(d_w / size[0], d_h / size[1]))
+        small = (max(1, round(size[0] * scale)), max(1, round(size[1] * scale)))
+        K = eye.K if small == size else scale_intrinsics(eye.K, small[0] / size[0], small[1] / size[1])
+        r = self.renderer.render_heightfield(
+            self._heightfield(j, False), relative_pose(self.clip.camera(j), eye), K, small)
+        usable = r.valid & ~r.person
+        if small == size:
+            return r.color, r.depth, usable
+        # Nearest for validity and depth (no blending across edges), linear for colour.
+        usable = cv2.resize(usable.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST) > 0
+        depth = cv2.resize(r.depth, size, interpolation=cv2.INTER_NEAREST)
+        color = cv2.resize(r.color, size, interpolation=cv2.INTER_LINEAR)
+        return color, depth, usable
+
     def _render(self, i: int, eye: Camera, size: tuple[int, int], fill: bool) -> EyeView:
         src_cam = self.clip.camera(i)
         base = self.renderer.render_heightfield(self._heightfield(i, True), relative_pose(src_cam, eye), eye.K, size)
@@ -310,15 +332,14 @@ class EyeRenderer:
                     break
                 if useless[side] >= 2:
                     continue  # that direction has stopped revealing anything: stop paying for renders
-                r = self.renderer.render_heightfield(
-                    self._heightfield(j, False), relative_pose(self.clip.camera(j), eye), eye.K, size)
-                take = hole & r.valid & ~r.person & ((sheet <= 0) | (r.depth >= 0.97 * sheet))
+                color_j, depth_j, usable_j = self._fill_render(j, eye, size)
+                take = hole & usable_j & ((sheet <= 0) | (depth_j >= 0.97 * sheet))
                 n_hole, n_take = int(hole.sum()), int(take.sum())
                 useless[side] = useless[side] + 1 if n_take < 0.02 * n_hole else 0
                 if n_take == 0:
                     continue
-                rgb[take] = r.color[take]
-                depth[take] = r.depth[take]
+                rgb[take] = color_j[take]
+                depth[take] = depth_j[take]
                 filled |= take
                 hole &= ~take
         inpainted = hole.copy()
