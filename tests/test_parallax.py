@@ -436,3 +436,35 @@ def test_clip_parallax_reuses_symmetric_flows_and_matches_frame_parallax(small_s
     direct = frame_parallax(clip.frames[r], clip.cameras[r],
                             [SourceView(s, clip.frames[s], clip.cameras[s]) for s in sources_of[r]], None, DISFlow("fast"))
     assert np.array_equal(direct.depth, results[r].depth) and results[r].sources == (4, 10)
+
+
+# --- real footage: two-view cameras from the flow itself (no SfM), people from the DAVIS masks --------------
+
+
+@pytest.mark.parametrize("name,r,s", [("dance-twirl", 20, 23), ("lucia", 20, 24)])
+def test_real_clip_moving_person_has_low_confidence(shared_dir, name, r, s):
+    from mcfx.video import read_frames, working_size
+
+    root = shared_dir / "data" / "davis2016" / name
+    if not root.is_dir():
+        pytest.skip(f"{root} not found")
+    size = working_size(854, 480)
+    frames = list(read_frames(root / "JPEGImages", size, start=r, stop=r + 1)) + \
+        list(read_frames(root / "JPEGImages", size, start=s, stop=s + 1))
+    person = cv2.resize(cv2.imread(str(root / "Annotations" / f"{r:05d}.png"), 0), size,
+                        interpolation=cv2.INTER_NEAREST) > 127
+    backend = DISFlow("medium")
+    fw, bw = backend.flow(frames[0], frames[1]), backend.flow(frames[1], frames[0])
+    h, w = fw.shape[:2]
+    # Relative pose from background correspondences only (a guessed focal length is enough here).
+    Kg = np.array([[0.72 * w, 0, (w - 1) / 2], [0, 0.72 * w, (h - 1) / 2], [0, 0, 1.0]])
+    env = cv2.dilate(person.astype(np.uint8), np.ones((15, 15), np.uint8)) == 0
+    uv = pixel_grid(h, w)
+    p1 = uv[::6, ::6][env[::6, ::6]].astype(np.float32)
+    p2 = (uv + fw)[::6, ::6][env[::6, ::6]].astype(np.float32)
+    E, inliers = cv2.findEssentialMat(p1, p2, Kg, cv2.RANSAC, 0.999, 1.0)
+    _, R, t, _ = cv2.recoverPose(E, p1, p2, Kg, mask=inliers)
+    pp = pair_parallax(Camera(Kg, np.eye(4)), Camera(Kg, _pose(cv2.Rodrigues(R)[0].ravel(), t.ravel())), fw, bw)
+    assert (pp.confidence[env] >= 0.25).mean() > 0.5
+    assert (pp.confidence[person] >= 0.25).mean() < 0.05
+    assert (pp.c_ep[person] < 0.5).mean() > (pp.c_ep[env] < 0.5).mean() + 0.15
