@@ -397,7 +397,8 @@ def clip_parallax(
             tick.advance()
 
 
-def preview_frame(rgb: np.ndarray, result: ParallaxDepth, inverse_range: tuple[float, float] | None = None) -> np.ndarray:
+def preview_frame(rgb: np.ndarray, result: ParallaxDepth,
+                  inverse_range: tuple[float, float] | None = None) -> np.ndarray:
     """Side-by-side (H, 3 W, 3) uint8: frame | D_pp (turbo on inverse depth, black = invalid) | C (grey).
 
     inverse_range: (min, max) of 1/depth for the colour scale, one for the whole clip so colours do not
@@ -435,9 +436,10 @@ def sources_from_pairs(pairs: Sequence[dict], n_sources: int) -> dict[int, list[
 
 
 def run_workspace_stage(ws, params: ParallaxParams = ParallaxParams(), n_sources: int = 3, force: bool = False,
-                        preview: bool = False, progress: Progress | None = None, mask_stage: str = "people") -> dict:
+                        preview: bool = False, progress: Progress | None = None,
+                        mask_stage: str = "people_initial") -> dict:
     """The parallax stage on a clip workspace: reads frames, cameras.json, pairs.json (and person masks when
-    the people stage has run), writes parallax/%05d.npz (resuming frame by frame) and optionally
+    the people stage `mask_stage` is complete), writes parallax/%05d.npz (resuming frame by frame) and optionally
     parallax_preview.mp4. Returns a summary dict (frames, coverage, coverage_single, preview)."""
     from dataclasses import asdict
 
