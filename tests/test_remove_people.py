@@ -186,3 +186,25 @@ def test_command_without_people(small_synth_clip, tmp_path):
     res = runner.invoke(main, ["remove-people", str(ws.path), "-o", str(out), "--quiet", "--allow-empty"])
     assert res.exit_code == 0, res.output
     assert out.exists()
+
+
+def test_unregistered_frames_are_never_sources(small_synth_clip, renderer):
+    clip = small_synth_clip
+    usable = np.ones(clip.n_frames, bool)
+    usable[8:17] = False
+    res = next(remove_people(renderer, clip.frames, clip.depth, clip.cameras, clip.person_ids > 0,
+                             indices=[12], usable_sources=usable))
+    assert res.sources and not any(8 <= s < 17 for s in res.sources)
+
+
+def test_lazy_sequence_loads_on_demand_and_caches():
+    from mcfx.effects import LazySequence
+
+    calls = []
+    seq = LazySequence(5, lambda i: calls.append(i) or i * 10, cache=2)
+    assert len(seq) == 5 and seq[3] == 30 and seq[3] == 30 and seq[-1] == 40
+    assert calls == [3, 4]
+    seq[0], seq[1]
+    assert seq[3] == 30 and calls == [3, 4, 0, 1, 3]  # evicted (cache of 2), loaded again
+    with pytest.raises(IndexError):
+        seq[5]

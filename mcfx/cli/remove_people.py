@@ -139,7 +139,9 @@ def remove_people_command(clip, output, workspace, fps, window, max_sources, dil
     try:
         frames = source_frame_store(ws, tmp, progress)
         with VideoWriter(out, ws.fps, ws.source_size, audio_from=ws.source_path) as writer:
-            for res in remove_people(renderer, frames, depths, cams, masks, params, progress=progress):
+            registered = [bool(f.get("registered", True)) for f in ws.load_camera_json()["frames"]]
+            for res in remove_people(renderer, frames, depths, cams, masks, params, progress=progress,
+                                     usable_sources=registered):
                 writer.write(res.image)
                 per_frame.append({"index": res.index, "hole_pixels": res.hole_pixels,
                                   "filled_from_frames": res.filled_from_frames, "sources": list(res.sources)})

@@ -143,7 +143,7 @@ class PeopleRemover:
 
     def __init__(self, renderer: Renderer, frames: Sequence[np.ndarray], depths: Sequence[np.ndarray],
                  cameras: Sequence[Camera], masks: Sequence[np.ndarray], params: RemovePeopleParams | None = None,
-                 heightfield_cache: int = 16):
+                 heightfield_cache: int = 16, usable_sources: Sequence[bool] | None = None):
         if not (len(frames) == len(depths) == len(cameras) == len(masks)):
             raise ValueError(f"frames/depths/cameras/masks differ in length: "
                              f"{len(frames)}/{len(depths)}/{len(cameras)}/{len(masks)}")
@@ -153,6 +153,8 @@ class PeopleRemover:
         self._proxies: dict[int, _Proxy] = {}
         self._hf: OrderedDict[int, Heightfield] = OrderedDict()
         self._hf_cache = heightfield_cache
+        # frames whose camera the solve did not register (interpolated poses) are never used as sources
+        self.usable_sources = None if usable_sources is None else [bool(u) for u in usable_sources]
         self.n_renders = 0
 
     def close(self) -> None:
@@ -197,7 +199,7 @@ class PeopleRemover:
         out = []
         for d in range(1, win + 1):
             for s in (t + d, t - d):
-                if 0 <= s < n:
+                if 0 <= s < n and (self.usable_sources is None or self.usable_sources[s]):
                     out.append(s)
         return out
 
@@ -327,11 +329,13 @@ def remove_people(
     params: RemovePeopleParams | None = None,
     indices: Sequence[int] | None = None,
     progress: Progress | None = None,
+    usable_sources: Sequence[bool] | None = None,
 ) -> Iterator[RemovedFrame]:
-    """Yield a `RemovedFrame` for every index (default: all frames), in order. Shapes: see `PeopleRemover`."""
+    """Yield a `RemovedFrame` for every index (default: all frames), in order. Shapes: see `PeopleRemover`;
+    usable_sources: (N,) bool, frames allowed as sources (e.g. the solve's registered frames)."""
     progress = progress or Progress(quiet=True)
     indices = list(range(len(frames))) if indices is None else list(indices)
-    remover = PeopleRemover(renderer, frames, depths, cameras, masks, params)
+    remover = PeopleRemover(renderer, frames, depths, cameras, masks, params, usable_sources=usable_sources)
     try:
         with progress.stage("remove-people", total=len(indices)) as tick:
             for t in indices:
