@@ -54,8 +54,26 @@ def simulate_parallax(depth: np.ndarray, person_ids: np.ndarray, moving: np.ndar
     return dpp, conf, cep, hum_dpp
 
 
-def build_inputs(clip, indices, mode: str, source_offset: int = 4):
-    """FrameInputs for each index (GT cameras and masks) and the D_pp mode actually used ("real"/"sim")."""
+def simulate_sparse_points(clip, i: int, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n, 3) world points like an SfM model's: static scene points seen in frame i, 0.3% depth noise."""
+    if n <= 0:
+        return np.zeros((0, 3))
+    from mcfx.geometry import transform_points
+
+    h, w = clip.depth.shape[1:]
+    cam = clip.cameras[i]
+    v, u = rng.integers(0, h, n), rng.integers(0, w, n)
+    z = clip.background_depth[i][v, u].astype(np.float64) * np.exp(rng.normal(0, 0.003, n))
+    K = cam.K
+    pc = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], axis=-1)
+    return transform_points(cam.cam_to_world, pc)
+
+
+def build_inputs(clip, indices, mode: str, source_offset: int = 4, sparse: int = 300):
+    """FrameInputs for each index (GT cameras and masks) and the D_pp mode actually used ("real"/"sim").
+
+    sparse: SfM-like points per frame (simulated from the scene without people; 0 = none).
+    """
     use_real = mode in ("auto", "real")
     if use_real:
         try:
@@ -84,12 +102,14 @@ def build_inputs(clip, indices, mode: str, source_offset: int = 4):
                 image=clip.frames[i], parallax_depth=dpp, confidence=conf, human_mask=human,
                 keypoints_img=np.zeros(human.shape, np.int32), camera=cam, epipolar_confidence=cep,
                 human_parallax_depth=hum_dpp, index=int(i),
+                sparse_points=simulate_sparse_points(clip, i, sparse, rng),
             )
         )
     return inputs, ("real" if use_real else "sim")
 
 
-def run(frames: int, width: int, height: int, seed: int, dpp_mode: str, n_people: int, static_people: int):
+def run(frames: int, width: int, height: int, seed: int, dpp_mode: str, n_people: int, static_people: int,
+        sparse: int = 300):
     from mcfx.synth import SceneConfig, generate_clip
 
     t0 = time.perf_counter()
@@ -99,7 +119,7 @@ def run(frames: int, width: int, height: int, seed: int, dpp_mode: str, n_people
     t_gen = time.perf_counter() - t0
     indices = list(range(len(clip.frames)))
     t0 = time.perf_counter()
-    inputs, used = build_inputs(clip, indices, dpp_mode)
+    inputs, used = build_inputs(clip, indices, dpp_mode, sparse=sparse)
     t_pp = (time.perf_counter() - t0) / len(indices)
     gts = [clip.depth[i] for i in indices]
     humans = [clip.person_ids[i] > 0 for i in indices]
@@ -121,7 +141,8 @@ def run(frames: int, width: int, height: int, seed: int, dpp_mode: str, n_people
     print(f"## Depth engines on a synthetic clip ({frames} frames, {width}x{height}, seed {seed}, "
           f"{n_people} walking + {static_people} static people)\n")
     print(f"D_pp source: **{used}** ({'mcfx.parallax, DIS flow, GT cameras, +-4 frame sources' if used == 'real' else 'simulated from GT depth'}); "
-          f"environment coverage {cov:.1%}; {t_pp:.2f} s/frame to compute. Clip generated in {t_gen:.1f} s.\n")
+          f"environment coverage {cov:.1%}; {t_pp:.2f} s/frame to compute; {sparse} SfM-like points per frame "
+          f"(scene points + 0.3% noise). Clip generated in {t_gen:.1f} s.\n")
     print(format_table(rows, extra))
     print(f"\nPerson priors chosen by the geometric engine: {kinds}; floor plane found: {geo.last_floor is not None}.")
     print(f"Machine: {platform.processor() or platform.machine()}, 1 process. Metrics: lower is better; "
@@ -138,8 +159,9 @@ def main() -> None:
     ap.add_argument("--people", type=int, default=2)
     ap.add_argument("--static-people", type=int, default=1)
     ap.add_argument("--dpp", choices=("auto", "real", "sim"), default="auto")
+    ap.add_argument("--sparse", type=int, default=300, help="SfM-like points per frame (0 = none)")
     a = ap.parse_args()
-    run(a.frames, a.width, a.height, a.seed, a.dpp, a.people, a.static_people)
+    run(a.frames, a.width, a.height, a.seed, a.dpp, a.people, a.static_people, a.sparse)
 
 
 if __name__ == "__main__":

@@ -245,6 +245,25 @@ class PersonPrior:
     depth: float  # depth at the contact/anchor pixel (median D_pp for "static", 0 for "none")
 
 
+def _static_agrees(kind: str, z_parallax: float, z_anchor: float, tolerance: float) -> bool:
+    """May a person's median parallax depth be trusted, given the geometric anchor of their instance?
+
+    Someone walking along the epipolar lines passes the C_ep test with a wrong depth, so D_pp must also be
+    consistent with the geometry: equal to a seen ground contact, not beyond the floor at the image's bottom
+    row when the feet are cut off (an upper bound), not in front of an occluder (a lower bound).
+    """
+    if not np.isfinite(z_anchor) or z_anchor <= 0:
+        return True
+    ratio = z_parallax / z_anchor
+    if kind == "contact":
+        return abs(np.log(ratio)) < np.log(1 + tolerance)
+    if kind == "border":
+        return ratio < 1 + tolerance
+    if kind in ("occluded_object", "occluded_person"):
+        return ratio > 1 - tolerance
+    return True
+
+
 def _rays(K: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Camera rays (..., 3) with z = 1 through pixels (u, v)."""
     return np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1)
@@ -312,9 +331,11 @@ class GeometricEngine:
 
     # ---- floor
     def fit_floor(self, frames: Sequence[FrameInputs], samples_per_frame: int = 2000, seed: int = 0) -> Plane | None:
-        """World floor plane from the confident lower-image D_pp of all frames plus their SfM points."""
+        """World floor plane of a batch: from the SfM points when they hold one (accurate, triangulated over
+        many views), else from the confident lower-image D_pp of all frames (dense, but flow on a floor
+        seen at a grazing angle is biased)."""
         rng = np.random.default_rng(seed)
-        pts, downs, centers = [], [], []
+        dense, sparse, downs, centers = [], [], [], []
         for f in frames:
             cam = f.camera
             c2w = cam.cam_to_world
@@ -329,16 +350,20 @@ class GeometricEngine:
                 ys, xs = ys[pick], xs[pick]
                 z = f.parallax_depth[ys, xs].astype(np.float64)
                 pc = _rays(cam.K, xs.astype(np.float64), ys.astype(np.float64)) * z[:, None]
-                pts.append(transform_points(c2w, pc))
+                dense.append(transform_points(c2w, pc))
             if len(f.sparse_points):
-                pts.append(np.asarray(f.sparse_points, np.float64))
-        if not pts:
-            return None
+                sparse.append(np.asarray(f.sparse_points, np.float64))
         up = -np.mean(downs, axis=0)
         up /= max(np.linalg.norm(up), 1e-12)
-        return fit_floor_plane(
-            np.concatenate(pts), up, np.array(centers), max_tilt_deg=self.params.floor_tilt_deg, seed=seed
+        fit = lambda pts: fit_floor_plane(  # noqa: E731
+            np.unique(np.concatenate(pts), axis=0), up, np.array(centers),
+            max_tilt_deg=self.params.floor_tilt_deg, seed=seed,
         )
+        if sparse and sum(len(q) for q in sparse) >= 100:
+            plane = fit(sparse)
+            if plane is not None:
+                return plane
+        return fit(dense) if dense else None
 
     # ---- people
     def _person_priors(
@@ -348,13 +373,13 @@ class GeometricEngine:
         p = self.params
         h, w = f.human_mask.shape
         n_lab, labels = cv2.connectedComponents(f.human_mask.astype(np.uint8), connectivity=8)
+        human_dpp = _human_parallax(f)
         prior = np.zeros((h, w))
         weight = np.zeros((h, w))
         report: list[PersonPrior] = []
         floor_c = floor.in_camera(f.camera) if floor is not None else None
         K = f.camera.K
         dpp = f.parallax_depth
-        human_dpp = _human_parallax(f)
         # front-most first (lowest bottom row), so a person behind can use the one in front as a bound
         objs = ndimage.find_objects(labels)
         order = sorted(range(1, n_lab), key=lambda k: -objs[k - 1][0].stop)
@@ -409,12 +434,9 @@ class GeometricEngine:
                 z_anchor = max(front) if front else z_below
             if kind == "occluded_object" and not np.isfinite(z_anchor):
                 z_anchor = z_below
-            if np.isfinite(static_dpp):
-                # someone walking along the epipolar lines also passes the C_ep test, with a wrong depth:
-                # when the ground contact is seen, D_pp must also agree with it
-                if kind != "contact" or abs(np.log(static_dpp / z_anchor)) < np.log(1 + p.static_agreement):
-                    report.append(PersonPrior(k, len(ys), "static", static_dpp))
-                    continue
+            if np.isfinite(static_dpp) and _static_agrees(kind, static_dpp, z_anchor, p.static_agreement):
+                report.append(PersonPrior(k, len(ys), "static", static_dpp))
+                continue
             if not np.isfinite(z_anchor) or z_anchor <= 0:
                 # last resort: nearest confident environment depth around the person's bottom
                 mask_k = labels == k
