@@ -15,6 +15,7 @@ from mcfx import __version__
 
 COMMANDS: dict[str, tuple[str, str]] = {
     # name: (module:function, one-line help shown by `mcfx --help`)
+    "depth": ("mcfx.cli.depth:depth_command", "Dense depth for every frame (camera solve, parallax, people, engine)."),
     "cameras": ("mcfx.cli.cameras:cameras_command", "Camera solve (SfM) and keyframe pairs; refuses clips without parallax."),
     "defocus": ("mcfx.cli.defocus:defocus_command", "Synthetic depth of field: thin-lens bokeh, rack focus on a person or point."),
     "remove-people": ("mcfx.cli.remove_people:remove_people_command", "Remove people; fill with what other frames saw behind them."),

@@ -1,0 +1,370 @@
+"""`mcfx depth` as a library call: every stage in order, each cached in the clip's workspace.
+
+    decode -> people (learned + mattes) -> cameras -> pairs -> parallax -> people (+ motion) -> engine
+           -> exports
+
+Each stage is a small function here that asks the workspace whether its cached result is still valid
+(same parameters, same upstream), otherwise calls the stage's library module and stores the result.
+The stage modules themselves never touch the workspace.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from mcfx.errors import McfxError, NoParallaxError
+from mcfx.geometry import Camera
+from mcfx.progress import Progress
+from mcfx.workspace import Workspace, atomic_save_npy, atomic_write_json
+
+EXPORT_KINDS = ("png16", "exr", "preview", "fullres")
+ENGINES = ("auto", "geometric", "mannequin")
+
+
+@dataclass(frozen=True)
+class DepthOptions:
+    """Options of `mcfx depth` (and of every effect that runs it first)."""
+
+    engine: str = "auto"  # auto: the network when a matching checkpoint is installed, else geometric
+    weights: str | None = None  # a checkpoint file; default: the installed official ones
+    long_side: int = 512  # working resolution
+    fps: float | None = None  # for image folders
+    mattes: str | None = None  # user-supplied person mattes (folder of images or a matte video)
+    learned_people: bool = True  # use the learned person detector when installed
+    n_sources: int = 3  # source frames fused per reference frame
+    exports: tuple[str, ...] = ()
+    max_frames: int | None = None
+    force: bool = False
+
+    def __post_init__(self) -> None:
+        if self.engine not in ENGINES:
+            raise McfxError(f"unknown engine {self.engine!r}", f"choose one of {', '.join(ENGINES)}")
+        bad = [e for e in self.exports if e not in EXPORT_KINDS]
+        if bad:
+            raise McfxError(f"unknown export {bad[0]!r}", f"choose from {', '.join(EXPORT_KINDS)}")
+
+
+@dataclass
+class DepthSummary:
+    """What `mcfx depth --json` prints."""
+
+    workspace: str
+    frames: int
+    working_size: tuple[int, int]
+    engine: str
+    verdict: str
+    frames_by_engine: dict[str, int] = field(default_factory=dict)
+    registered: int = 0
+    focal_px: float | None = None
+    parallax_coverage: float | None = None
+    temporal_consistency: float | None = None
+    timings_s: dict[str, float] = field(default_factory=dict)
+    exports: dict[str, str] = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+# ------------------------------------------------------------------------------------------ stages
+
+
+def stage_cameras(ws: Workspace, frames: np.ndarray, masks: np.ndarray | None, options: DepthOptions,
+                  progress: Progress):
+    """Camera solve -> cameras.json + sparse.npz. Returns the CameraSolve (or raises NoParallaxError)."""
+    from mcfx import cameras
+
+    stage = ws.stage("cameras", {"version": cameras.SOLVER_VERSION, "masks": masks is not None},
+                     depends_on=["people_initial"] if masks is not None else [],
+                     outputs=["cameras.json", "sparse.npz"])
+    if stage.done and not options.force:
+        progress.message("cameras: cached")
+        return cameras.load_solve(ws.path)
+    stage.begin(force=options.force)
+    try:
+        solve = cameras.solve_cameras(frames, fps=ws.fps, masks=masks, progress=progress)
+    except NoParallaxError as err:
+        ws.manifest["stages"]["cameras"]["verdict"] = err.problem
+        ws.save_manifest()
+        raise
+    cameras.save_solve(ws.path, solve)
+    stage.finish(solve.summary())
+    return solve
+
+
+def stage_pairs(ws: Workspace, solve, options: DepthOptions, progress: Progress) -> dict[int, list[int]]:
+    """Keyframe pairs -> pairs.json; returns ref -> [src, ...] (best first)."""
+    from mcfx import pairs
+
+    stage = ws.stage("pairs", {"n_sources": options.n_sources}, depends_on=["cameras"], outputs=["pairs.json"])
+    if not (stage.done and not options.force):
+        stage.begin(force=options.force)
+        chosen = pairs.select_pairs(solve, n_candidates=options.n_sources)
+        pairs.save_pairs(ws.path / "pairs.json", chosen)
+        stage.finish({"pairs": len(chosen), "frames_with_pairs": len({p.ref for p in chosen})})
+    sources: dict[int, list[int]] = {}
+    for p in ws.load_pairs():
+        sources.setdefault(int(p["ref"]), []).append(int(p["src"]))
+    return sources
+
+
+def stage_depth(ws: Workspace, frames: np.ndarray, cameras_: Sequence[Camera], people_masks: np.ndarray,
+                keypoint_maps: np.ndarray, sparse_points_of, engine, engine_params: dict, options: DepthOptions,
+                progress: Progress, batch: int = 4) -> None:
+    """The depth engine over every frame -> depth/%05d.npy (resumes frame by frame)."""
+    from mcfx.engines.base import FrameInputs
+
+    depends = ["parallax", "people"] if ws.manifest["stages"].get("parallax") else ["people"]
+    stage = ws.stage("depth", engine_params, depends_on=depends, outputs=["depth"])
+    if stage.done and not options.force:
+        progress.message("depth: cached")
+        return
+    stage.begin(force=options.force)
+    h, w = frames.shape[1:3]
+    todo = [i for i in range(ws.n_frames) if not ws.depth_path(i).exists()]
+    with progress.stage(f"depth ({engine.name})", total=len(todo)) as tick:
+        for start in range(0, len(todo), batch):
+            inputs = []
+            for i in todo[start:start + batch]:
+                human = people_masks[i]
+                if ws.parallax_path(i).exists():
+                    pp = ws.load_parallax(i)
+                    unmasked = pp.get("depth_unmasked", pp["depth"])
+                    conf_unmasked = pp.get("confidence_unmasked", pp["confidence"])
+                    valid = (unmasked > 0) & (conf_unmasked >= 0.25)
+                    depth_pp = np.where(valid & ~human, unmasked, 0).astype(np.float32)
+                    conf = np.where(depth_pp > 0, conf_unmasked, 0).astype(np.float32)
+                    c_ep = pp.get("epipolar_confidence")
+                    human_pp = np.where(valid & human, unmasked, 0).astype(np.float32)
+                else:
+                    depth_pp = np.zeros((h, w), np.float32)
+                    conf = np.zeros((h, w), np.float32)
+                    c_ep, human_pp = None, None
+                inputs.append(FrameInputs(
+                    image=np.asarray(frames[i]), parallax_depth=depth_pp, confidence=conf, human_mask=human,
+                    keypoints_img=keypoint_maps[i], camera=cameras_[i], sparse_points=sparse_points_of(i),
+                    epipolar_confidence=c_ep, human_parallax_depth=human_pp, index=i))
+            for frame_inputs, depth in zip(inputs, engine.predict(inputs)):
+                if depth.shape != (h, w) or not np.all(np.isfinite(depth)) or depth.min() <= 0:
+                    raise RuntimeError(f"engine {engine.name} returned invalid depth for frame {frame_inputs.index}")
+                atomic_save_npy(ws.depth_path(frame_inputs.index), depth.astype(np.float32))
+                tick.advance()
+    stage.finish({"engine": engine.name})
+
+
+def stage_exports(ws: Workspace, kinds: Sequence[str], progress: Progress) -> dict[str, str]:
+    """User-facing exports of depth/: png16/, exr/, depth.mp4, fullres/ (source-resolution EXR)."""
+    from mcfx import export
+    from mcfx.video import VideoWriter
+
+    written: dict[str, str] = {}
+    if not kinds:
+        return written
+    depths = [ws.load_depth(i) for i in range(ws.n_frames)]
+    depth_range = export.clip_inverse_depth_range(depths)
+    ws.manifest["depth_range"] = {"min_inverse_depth": depth_range.min_inverse,
+                                  "max_inverse_depth": depth_range.max_inverse,
+                                  "png16": "value / 65535 = (1/z - min_inverse_depth) / "
+                                           "(max_inverse_depth - min_inverse_depth), clipped to [0, 1]"}
+    ws.save_manifest()
+    stage = ws.stage("exports", {"kinds": sorted(kinds), "range": [depth_range.min_inverse,
+                                                                  depth_range.max_inverse]},
+                     depends_on=["depth"], outputs=["png16", "exr", "depth.mp4", "fullres"])
+    if stage.done:
+        progress.message("exports: cached")
+        return dict(stage.summary.get("written", {}))
+    stage.begin()
+    if "png16" in kinds:
+        with progress.stage("export png16", total=len(depths)) as tick:
+            for i, d in enumerate(depths):
+                export.write_png16(ws.path / "png16" / f"{i:05d}.png", d, depth_range)
+                tick.advance()
+        written["png16"] = str(ws.path / "png16")
+    if "exr" in kinds:
+        with progress.stage("export exr", total=len(depths)) as tick:
+            for i, d in enumerate(depths):
+                export.write_exr(ws.path / "exr" / f"{i:05d}.exr", d)
+                tick.advance()
+        written["exr"] = str(ws.path / "exr")
+    if "preview" in kinds:
+        frames = ws.frames()
+        h, w = frames.shape[1:3]
+        with progress.stage("export preview", total=len(depths)) as tick, \
+                VideoWriter(ws.path / "depth.mp4", ws.fps, (2 * w, h)) as writer:
+            for i, d in enumerate(depths):
+                writer.write(np.concatenate([np.asarray(frames[i]), export.colourise(d, depth_range)], axis=1))
+                tick.advance()
+        written["preview"] = str(ws.path / "depth.mp4")
+    if "fullres" in kinds:
+        with progress.stage("export full resolution", total=len(depths)) as tick:
+            for i, rgb in enumerate(ws.source_frames()):
+                export.write_exr(ws.path / "fullres" / f"{i:05d}.exr", export.upsample_depth(depths[i], rgb))
+                tick.advance()
+        written["fullres"] = str(ws.path / "fullres")
+    stage.finish({"written": written})
+    return written
+
+
+# ------------------------------------------------------------------------------------------ engines
+
+
+def choose_engine(options: DepthOptions, have_parallax: bool, progress: Progress):
+    """The depth engine and the parameters that identify its results (for the cache key)."""
+    from mcfx.engines import checkpoints
+
+    progress = Progress(quiet=True)  # the depth stage shows per-frame progress; engines stay silent inside
+    wanted = options.engine
+    if not have_parallax:
+        path = options.weights or checkpoints.find_installed(3)
+        if path is None:
+            raise NoParallaxError(
+                "the camera does not translate enough for depth from motion parallax",
+                "film with a moving camera, or install the single-view checkpoint: "
+                "mcfx weights install best_depth_Ours_Bilinear_inc_3_net_G.pth")
+        from mcfx.engines.mannequin import MannequinEngine
+
+        engine = MannequinEngine(path, num_input=3, poses_known=False, progress=progress)
+        return engine, {"engine": "mannequin", "channels": 3, "weights": _weights_id(path), "parallax": False}
+    path = options.weights
+    if path is None and wanted in ("auto", "mannequin"):
+        path = checkpoints.find_installed(7) or checkpoints.find_installed(6)
+    if wanted == "mannequin" and path is None:
+        raise McfxError("no checkpoint of the paper's network is installed",
+                        "run `mcfx weights install PATH|URL` or pass --weights, or use --engine geometric")
+    if path is not None and wanted != "geometric":
+        from mcfx.engines.mannequin import MannequinEngine
+
+        engine = MannequinEngine(path, progress=progress)
+        return engine, {"engine": "mannequin", "channels": engine.num_input, "weights": _weights_id(path)}
+    from mcfx.engines.weight_free import GeometricEngine, GeometricParams
+
+    params = GeometricParams()
+    return GeometricEngine(params, progress=progress), {"engine": "geometric", "params": asdict(params)}
+
+
+def _weights_id(path) -> dict:
+    p = Path(path)
+    st = p.stat()
+    return {"path": str(p.resolve()), "bytes": st.st_size, "mtime": int(st.st_mtime)}
+
+
+def static_cameras(width: int, height: int, n: int, fov_deg: float = 60.0) -> list[Camera]:
+    """Cameras for a clip whose camera cannot be solved: one fixed pose, the paper's 60 degree field of view."""
+    f = 0.5 * max(width, height) / np.tan(np.radians(fov_deg) / 2)
+    K = np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1]])
+    return [Camera(K, np.eye(4)) for _ in range(n)]
+
+
+# ------------------------------------------------------------------------------------------ the job
+
+
+def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOptions = DepthOptions(),
+              progress: Progress | None = None) -> DepthSummary:
+    """Dense depth for every frame of `clip` into its workspace (`depth/%05d.npy`); returns a summary.
+
+    Raises NoParallaxError when the camera barely moves and no single-view checkpoint is installed.
+    """
+    from mcfx import parallax
+    from mcfx.engines.temporal import temporal_consistency
+    from mcfx.people.stage import load_keypoint_maps, run_workspace_stage as run_people_stage
+
+    progress = progress or Progress(quiet=True)
+    started = time.perf_counter()
+    ws = Workspace.open(clip, out, fps=options.fps, long_side=options.long_side, max_frames=options.max_frames)
+    with ws.lock():
+        t0 = time.perf_counter()
+        frames = ws.frames()
+        progress.timings["decode"] = time.perf_counter() - t0
+        sources = ("learned",) if options.learned_people else ()
+        if options.mattes is None and not sources:
+            sources = ()
+        masks = None
+        if options.mattes is not None or options.learned_people:
+            t0 = time.perf_counter()
+            run_people_stage(ws, mattes=options.mattes, sources=sources, force=options.force,
+                             progress=progress, stage_name="people_initial")
+            masks = np.stack([ws.load_people_mask(i) for i in range(ws.n_frames)])
+            progress.timings["people_initial"] = time.perf_counter() - t0
+        verdict = "solved"
+        have_parallax = True
+        t0 = time.perf_counter()
+        try:
+            solve = stage_cameras(ws, np.asarray(frames), masks, options, progress)
+        except NoParallaxError as err:
+            verdict = f"no parallax: {err.problem}"
+            progress.message(f"cameras: {err.problem}; falling back to the single-view network if installed")
+            have_parallax = False
+            solve = None
+        progress.timings["cameras"] = time.perf_counter() - t0
+        engine, engine_params = choose_engine(options, have_parallax, progress)
+        if have_parallax:
+            t0 = time.perf_counter()
+            stage_pairs(ws, solve, options, progress)
+            parallax.run_workspace_stage(ws, n_sources=options.n_sources, force=options.force, progress=progress,
+                                         mask_stage="people_initial")
+            progress.timings["parallax"] = time.perf_counter() - t0
+            cams = solve.cameras
+            sparse_of = lambda i: solve.points3d[solve.observed(i)]  # noqa: E731
+        else:
+            w, h = ws.working_size
+            cams = static_cameras(w, h, ws.n_frames)
+            stage = ws.stage("cameras", {"static_fallback": True}, outputs=["cameras.json", "sparse.npz"])
+            if not stage.done:
+                stage.begin()
+                atomic_write_json(ws.path / "cameras.json", {
+                    "width": w, "height": h, "fps": ws.fps, "solve": {"verdict": verdict},
+                    "frames": [{"index": i, "K": c.K, "world_to_cam": c.world_to_cam, "registered": False}
+                               for i, c in enumerate(cams)]})
+                stage.finish({"verdict": verdict})
+            sparse_of = lambda i: np.zeros((0, 3))  # noqa: E731
+        t0 = time.perf_counter()
+        people_sources = sources + (("motion",) if have_parallax else ())
+        run_people_stage(ws, mattes=options.mattes, sources=people_sources, force=options.force,
+                         progress=progress, stage_name="people")
+        people = np.stack([ws.load_people_mask(i) for i in range(ws.n_frames)])
+        keypoints = load_keypoint_maps(ws)
+        progress.timings["people"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        stage_depth(ws, frames, cams, people, keypoints, sparse_of, engine, engine_params, options, progress)
+        progress.timings["depth"] = time.perf_counter() - t0
+        engine_name = engine_params["engine"] + (f"-inc{engine_params['channels']}"
+                                                 if engine_params["engine"] == "mannequin" else "")
+        ws.manifest["frames_by_engine"] = {engine_name: list(range(ws.n_frames))}
+        ws.save_manifest()
+        written = stage_exports(ws, options.exports, progress)
+        depths = [ws.load_depth(i) for i in range(ws.n_frames)]
+        consistency = None
+        if have_parallax:
+            static = [~m for m in people]
+            consistency = temporal_consistency(depths, cams, static, gap=1)
+        coverage = ws.manifest["stages"].get("parallax", {}).get("summary", {}).get("coverage")
+        summary = DepthSummary(
+            workspace=str(ws.path), frames=ws.n_frames, working_size=ws.working_size, engine=engine_name,
+            verdict=verdict, frames_by_engine={engine_name: ws.n_frames},
+            registered=int(solve.registered.sum()) if solve is not None else 0,
+            focal_px=float(cams[0].K[0, 0]), parallax_coverage=coverage,
+            temporal_consistency=consistency,
+            timings_s={k: round(v, 2) for k, v in progress.timings.items()} | {
+                "total": round(time.perf_counter() - started, 2)},
+            exports=written)
+        ws.manifest["summary"] = summary.as_dict()
+        ws.save_manifest()
+    return summary
+
+
+def open_depth_workspace(clip_or_workspace: str | Path, out: str | Path | None = None,
+                         options: DepthOptions = DepthOptions(), progress: Progress | None = None) -> Workspace:
+    """A workspace whose depth is complete: an existing workspace folder as is, or a clip (depth run or reused)."""
+    path = Path(clip_or_workspace)
+    if path.is_dir() and (path / "manifest.json").exists():
+        ws = Workspace.existing(path)
+    else:
+        ws = Workspace.existing(Path(run_depth(path, out, options, progress).workspace))
+    if not ws.manifest.get("stages", {}).get("depth", {}).get("complete"):
+        raise McfxError(f"{ws.path} has no finished depth", f"run `mcfx depth {ws.source_path}` first")
+    return ws
