@@ -91,8 +91,10 @@ def evaluate(name, frames, gts, maps, rows, fps=24.0):
         ms[label] = sum(ms[p.name] for p in parts) + 1000 * (time.perf_counter() - t0) / n
     if "learned" in results:
         t0 = time.perf_counter()
-        out["default, dilated 2 px"] = combine(combos["learned+motion (default)"], frames, CombineParams()).masks
+        final = combine(combos["learned+motion (default)"], frames, CombineParams())
+        out["default, dilated 2 px"] = final.masks
         ms["default, dilated 2 px"] = ms["learned+motion (default)"]
+        results["final"] = final
     for label, masks in out.items():
         rows.append((name, label, float(np.mean([iou(m, g) for m, g in zip(masks, gts)])),
                      float(np.mean([iou_main(m, g) for m, g in zip(masks, gts)])), ms[label]))
@@ -158,7 +160,8 @@ def main() -> None:
             name = f"synth seed {cfg.seed} ({cfg.n_people} people, {cfg.camera_motion})"
             results = evaluate(name, frames, clip.person_ids > 0, maps, rows, fps=clip.fps)
             if "learned" in results:
-                kp_rows.append((name, *keypoint_scores(results["learned"], clip)))
+                kp_rows.append((name + ", raw BlazePose", *keypoint_scores(results["learned"], clip)))
+                kp_rows.append((name + ", tracked (final)", *keypoint_scores(results["final"], clip)))
     print("| clip | source | mean IoU (all) | mean IoU (main person) | ms/frame |")
     print("|---|---|---|---|---|")
     for clip, label, a, m, t in rows:
