@@ -454,6 +454,13 @@ def run_workspace_stage(ws, params: ParallaxParams = ParallaxParams(), n_sources
     cams_json = ws.load_camera_json()["frames"]
     cams = ws.load_cameras()
     cameras = [c if f.get("registered", True) else None for c, f in zip(cams, cams_json)]
+    if all(c is None for c in cameras):
+        from mcfx.errors import NoParallaxError
+
+        verdict = ws.load_camera_json().get("solve", {}).get("verdict", "no frame has a solved camera")
+        raise NoParallaxError(f"no depth from parallax for this clip: {verdict}",
+                              "depth needs a camera that moves sideways; `mcfx depth` falls back to the "
+                              "single-view network when it is installed")
     sources_of = sources_from_pairs(ws.load_pairs(), n_sources)
     # mask_stage: the people stage whose masks zero human pixels. `mcfx depth` passes its first people pass
     # ("people_initial", no motion source) because the final people pass reads this stage's C_ep.

@@ -468,3 +468,21 @@ def test_real_clip_moving_person_has_low_confidence(shared_dir, name, r, s):
     assert (pp.confidence[env] >= 0.25).mean() > 0.5
     assert (pp.confidence[person] >= 0.25).mean() < 0.05
     assert (pp.c_ep[person] < 0.5).mean() > (pp.c_ep[env] < 0.5).mean() + 0.15
+
+
+def test_parallax_command_on_a_clip_without_solved_cameras(small_synth_clip, tmp_path):
+    import json
+
+    from click.testing import CliRunner
+
+    from mcfx.cli import main
+
+    video, ws_path = _synth_workspace(small_synth_clip, tmp_path)
+    doc = json.loads((ws_path / "cameras.json").read_text())
+    doc["solve"] = {"verdict": "no parallax: the camera is static"}
+    for f in doc["frames"]:
+        f["registered"] = False
+    (ws_path / "cameras.json").write_text(json.dumps(doc))
+    result = CliRunner().invoke(main, ["parallax", str(video), "-o", str(ws_path), "-q"])
+    assert result.exit_code == 3 and "the camera is static" in result.output
+    assert not (ws_path / "parallax").exists()
