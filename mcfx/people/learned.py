@@ -17,7 +17,9 @@ from __future__ import annotations
 import importlib.util
 import io
 import os
+import sys
 import zipfile
+from contextlib import ExitStack, contextmanager, nullcontext
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -47,6 +49,22 @@ def _import_mediapipe():
     import mediapipe
 
     return mediapipe
+
+
+@contextmanager
+def _native_stderr_silenced():
+    """Silence fd 2 while MediaPipe's C++ side starts up: it prints INFO/WARNING lines (no GPU, XNNPACK, feedback
+    tensors) that say nothing to a user. Python exceptions still carry MediaPipe's error text."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(devnull)
+        os.close(saved)
 
 
 def _with_image_metadata(model: bytes, mean: float, std: float) -> bytes:
@@ -121,25 +139,37 @@ class MediapipeSource:
             base_options=BaseOptions(model_asset_buffer=pose_bundle()), running_mode=vision.RunningMode.IMAGE,
             num_poses=self.max_people, output_segmentation_masks=True,
             min_pose_detection_confidence=self.min_detection, min_pose_presence_confidence=self.min_detection)
-        with vision.PoseLandmarker.create_from_options(options) as landmarker, \
-                vision.PoseLandmarker.create_from_options(again) as second:
+        with ExitStack() as stack:
+            with _native_stderr_silenced():
+                landmarker = stack.enter_context(vision.PoseLandmarker.create_from_options(options))
+                second = stack.enter_context(vision.PoseLandmarker.create_from_options(again))
             for i, rgb in enumerate(frames):
                 rgb = np.ascontiguousarray(rgb[..., :3])
                 image = mp.Image(image_format=mp.ImageFormat.SRGB, data=rgb)
-                found = self._people(landmarker.detect_for_video(image, int(round(i * step_ms))), h, w)
-                if self.second_pass and found:
-                    hidden = np.zeros((h, w), bool)
-                    for p in found:
-                        hidden |= p.mask
-                    hidden = cv2.dilate(hidden.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
-                    painted = rgb.copy()
-                    painted[hidden] = np.median(rgb.reshape(-1, 3), axis=0).astype(np.uint8)
-                    more = self._people(second.detect(mp.Image(image_format=mp.ImageFormat.SRGB, data=painted)), h, w)
-                    found += [p for p in more if p.mask.any() and
-                              np.count_nonzero(p.mask & hidden) <= self.max_overlap * np.count_nonzero(p.mask)]
+                # The first inferences print more start-up lines.
+                with _native_stderr_silenced() if i < 3 else nullcontext():
+                    found = self._detect(landmarker, second, image, rgb, int(round(i * step_ms)), h, w)
                 people.append(tuple(found))
                 context.frame_done()
         return SourceResult(self.name, tuple(people), h, w)
+
+    def _detect(self, landmarker, second, image, rgb: np.ndarray, ms: int, h: int, w: int) -> list[Person]:
+        """People of one frame: the tracking pass, then (optionally) the pass with them painted out."""
+        import mediapipe as mp
+
+        found = self._people(landmarker.detect_for_video(image, ms), h, w)
+        if not (self.second_pass and found):
+            return found
+        hidden = np.zeros((h, w), bool)
+        for p in found:
+            hidden |= p.mask
+        hidden = cv2.dilate(hidden.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+        painted = rgb.copy()
+        painted[hidden] = np.median(rgb.reshape(-1, 3), axis=0).astype(np.uint8)
+        more = self._people(second.detect(mp.Image(image_format=mp.ImageFormat.SRGB, data=painted)), h, w)
+        found += [p for p in more if p.mask.any() and
+                  np.count_nonzero(p.mask & hidden) <= self.max_overlap * np.count_nonzero(p.mask)]
+        return found
 
     def _people(self, result, h: int, w: int) -> list[Person]:
         """Persons of one PoseLandmarker result (landmarks in normalised coords, masks at image size)."""
@@ -173,7 +203,10 @@ class SelfieSource:
 
         h, w = frames[0].shape[:2]
         people = []
-        with mp.solutions.selfie_segmentation.SelfieSegmentation(model_selection=int(self.landscape)) as seg:
+        with ExitStack() as stack:
+            with _native_stderr_silenced():
+                seg = stack.enter_context(
+                    mp.solutions.selfie_segmentation.SelfieSegmentation(model_selection=int(self.landscape)))
             for rgb in frames:
                 matte = seg.process(np.ascontiguousarray(rgb[..., :3])).segmentation_mask > self.threshold
                 n, comp = cv2.connectedComponents(matte.astype(np.uint8), connectivity=8)
