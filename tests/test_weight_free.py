@@ -273,3 +273,15 @@ def test_synthetic_clip_with_walkers_beats_baselines(small_synth_clip):
     assert m.si_inter < min(near.si_inter, inp.si_inter) / 2.5
     assert m.si_env <= min(near.si_env, inp.si_env)
     assert m.rmse < 0.5 * min(near.rmse, inp.rmse)
+
+
+def test_floor_from_points_for_a_whole_clip():
+    from mcfx.engines.weight_free import floor_from_points
+
+    rng = np.random.default_rng(1)
+    pts = np.c_[rng.uniform(-3, 3, 400), np.full(400, FLOOR_Y), rng.uniform(1, 8, 400)]
+    pts = np.concatenate([pts, np.c_[rng.uniform(-3, 3, 300), rng.uniform(-1.5, 1.5, 300), np.full(300, 8.0)]])
+    cams = [_camera(72, 128, x=0.1 * i) for i in range(5)] + [None]
+    plane = floor_from_points(pts, cams)
+    assert plane is not None and plane.distance(np.zeros(3)) == pytest.approx(FLOOR_Y, rel=5e-3)
+    assert floor_from_points(pts, [None]) is None

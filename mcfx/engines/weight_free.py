@@ -117,6 +117,20 @@ def fit_floor_plane(
     return Plane(normal, off)
 
 
+def floor_from_points(
+    points_world: np.ndarray, cameras: Sequence[Camera], max_tilt_deg: float = 35.0, seed: int = 0
+) -> Plane | None:
+    """The floor plane of a whole clip from its SfM points (N, 3) and cameras: pass it to
+    ``GeometricEngine(floor_plane=...)`` so every batch of frames uses the same floor."""
+    cams = [c for c in cameras if c is not None]
+    if not cams:
+        return None
+    up = -np.mean([c.cam_to_world[:3, 1] for c in cams], axis=0)
+    up /= max(np.linalg.norm(up), 1e-12)
+    centers = np.array([c.center for c in cams])
+    return fit_floor_plane(np.asarray(points_world, np.float64), up, centers, max_tilt_deg=max_tilt_deg, seed=seed)
+
+
 # --------------------------------------------------------------------------------------------- WLS solve
 def _edge_weights(image: np.ndarray, labels: np.ndarray, sigma: float, cut: float) -> tuple[np.ndarray, np.ndarray]:
     """Affinities of horizontal (H, W-1) and vertical (H-1, W) neighbours from colour and label changes."""
