@@ -193,3 +193,40 @@ def test_cli_people_with_mattes_writes_public_layout(tmp_path):
     bad = CliRunner().invoke(main, ["people", str(clip), "-o", str(tmp_path / "ws2"), "--mattes",
                                     str(tmp_path / "missing"), "-q"])
     assert bad.exit_code != 0 and "does not exist" in bad.output
+
+
+def test_source_result_round_trip(tmp_path):
+    from mcfx.people.stage import load_source_result, save_source_result
+
+    h, w = 13, 17
+    rng = np.random.default_rng(0)
+    p = Person(mask=rng.uniform(size=(h, w)) > 0.5, joints=rng.uniform(0, 10, (18, 2)).astype(np.float32),
+               joint_conf=rng.uniform(size=18).astype(np.float32), score=0.5, source="learned")
+    res = _result("learned", [[p], [], [p, p]], h, w)
+    save_source_result(tmp_path / "r.npz", res)
+    back = load_source_result(tmp_path / "r.npz", "learned")
+    assert [len(f) for f in back.people] == [1, 0, 2]
+    assert np.array_equal(back.people[2][1].mask, p.mask) and np.allclose(back.people[0][0].joints, p.joints)
+
+
+def test_learned_results_cached_between_passes(tmp_path, monkeypatch):
+    pytest.importorskip("mediapipe", reason="optional learned source not installed")
+    from mcfx.people.learned import MediapipeSource
+    from mcfx.people.stage import run_workspace_stage
+    from mcfx.workspace import Workspace
+
+    root, _, _ = _davis("hike", 4)
+    clip = tmp_path / "clip"
+    clip.mkdir()
+    for i in range(4):
+        (clip / f"{i:05d}.jpg").write_bytes((root / "JPEGImages" / f"{i:05d}.jpg").read_bytes())
+    calls = []
+    original = MediapipeSource.detect
+    monkeypatch.setattr(MediapipeSource, "detect", lambda self, f, c: calls.append(1) or original(self, f, c))
+    ws = Workspace.open(clip, tmp_path / "ws")
+    run_workspace_stage(ws, sources=("learned",), stage_name="people_initial")
+    first = ws.load_people_mask(2)
+    run_workspace_stage(ws, sources=("learned",), params=CombineParams(dilate_px=0), stage_name="people")
+    second = ws.load_people_mask(2)
+    assert len(calls) == 1
+    assert second.any() and not (second & ~first).any() and first.sum() > second.sum()

@@ -137,16 +137,21 @@ def combine(results: Sequence[SourceResult], frames: Sequence[np.ndarray], param
 
 def run_people(frames: Sequence[np.ndarray], sources: Sequence, context: PeopleContext | None = None,
                params: CombineParams = CombineParams(), progress: Progress | None = None,
-               flow_backend: FlowBackend | None = None) -> PeopleResult:
+               flow_backend: FlowBackend | None = None,
+               precomputed: dict[str, SourceResult] | None = None) -> PeopleResult:
     """The people stage: run each source (a `MaskSource`) on the clip and combine them.
 
     frames: N RGB frames (H, W, 3) uint8 at working resolution.
     context: other stages' arrays (C_ep maps for the motion source); fps.
+    precomputed: results already known by source name (e.g. loaded from a cache); those sources are not run.
     """
     progress = progress or Progress(quiet=True)
     context = context or PeopleContext()
     results = []
     for source in sources:
+        if precomputed and source.name in precomputed:
+            results.append(precomputed[source.name])
+            continue
         with progress.stage(f"people: {source.name}", total=len(frames)) as tick:
             results.append(source.detect(frames, replace(context, on_frame=tick.advance)))
             tick.advance(len(frames) - tick.done)  # sources that do not report per frame

@@ -11,7 +11,7 @@
 from __future__ import annotations
 
 import json
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Sequence
 
@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from mcfx.errors import McfxError
-from mcfx.people.base import PeopleContext, PeopleResult, default_keypoint_radius
+from mcfx.people.base import PeopleContext, PeopleResult, Person, SourceResult, default_keypoint_radius
 from mcfx.people.combine import CombineParams, run_people
 from mcfx.people.keypoints import JOINT_LABELS, JOINT_NAMES, N_JOINTS, SKELETON, render_label_map
 from mcfx.progress import Progress
@@ -119,6 +119,38 @@ def build_sources(names: Sequence[str], mattes: str | Path | None, progress: Pro
     return sources
 
 
+CACHED_SOURCES = ("learned", "selfie")  # slow, and independent of other stages
+
+
+def save_source_result(path: Path, result: SourceResult) -> None:
+    """Store a SourceResult as one npz (instance masks bit-packed), atomically."""
+    from mcfx.workspace import atomic_save_npz
+
+    flat = [(t, p) for t, people in enumerate(result.people) for p in people]
+    hw = result.height * result.width
+    atomic_save_npz(
+        path,
+        n_frames=np.int64(len(result.people)), size=np.array([result.height, result.width], np.int64),
+        frame=np.array([t for t, _ in flat], np.int64),
+        masks=np.stack([np.packbits(p.mask.ravel()) for _, p in flat]) if flat else np.zeros((0, (hw + 7) // 8), np.uint8),
+        joints=np.stack([p.joints for _, p in flat]) if flat else np.zeros((0, N_JOINTS, 2), np.float32),
+        joint_conf=np.stack([p.joint_conf for _, p in flat]) if flat else np.zeros((0, N_JOINTS), np.float32),
+        score=np.array([p.score for _, p in flat], np.float32),
+    )
+
+
+def load_source_result(path: Path, name: str) -> SourceResult:
+    """Inverse of `save_source_result`."""
+    with np.load(path, allow_pickle=False) as z:
+        n, (h, w) = int(z["n_frames"]), z["size"].tolist()
+        people: list[list[Person]] = [[] for _ in range(n)]
+        for k, t in enumerate(z["frame"]):
+            mask = np.unpackbits(z["masks"][k], count=h * w).reshape(h, w).astype(bool)
+            people[int(t)].append(Person(mask=mask, joints=z["joints"][k], joint_conf=z["joint_conf"][k],
+                                         score=float(z["score"][k]), source=name))
+    return SourceResult(name, tuple(tuple(f) for f in people), h, w)
+
+
 def _mattes_key(path: Path) -> str:
     """Fingerprint of a matte folder or video (names, sizes, modification times): edited mattes re-run the stage."""
     import hashlib
@@ -139,7 +171,7 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
     stage_name: the manifest record (the pipeline may run a first pass, e.g. "people_initial", before
         parallax exists and the full one after; both write people/).
     """
-    from mcfx.workspace import atomic_write_image, atomic_write_json
+    from mcfx.workspace import atomic_write_image, atomic_write_json, params_key
 
     progress = progress or Progress(quiet=True)
     frames = np.asarray(ws.frames())
@@ -168,7 +200,21 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
             maps.append(pp.get("epipolar_confidence"))
         context = PeopleContext(epipolar_confidence=maps, fps=ws.fps)
     stage.begin(force=force)
-    result = run_people(frames, built, context, params, progress)
+    # The slow learned sources are cached apart from the stage, so a second pass (after parallax, adding the
+    # motion source) or changed combination parameters do not run the detector again.
+    cache = ws.path / "people_cache"
+    precomputed = {}
+    for source in built:
+        if source.name in CACHED_SOURCES:
+            key = params_key({"source": asdict(source), "size": list(frames.shape[1:3]), "n": n}, [])
+            path = cache / f"{source.name}-{key}.npz"
+            if path.exists() and not force:
+                precomputed[source.name] = load_source_result(path, source.name)
+            else:
+                with progress.stage(f"people: {source.name}", total=n) as tick:
+                    precomputed[source.name] = source.detect(frames, replace(context, on_frame=tick.advance))
+                save_source_result(path, precomputed[source.name])
+    result = run_people(frames, built, context, params, progress, precomputed=precomputed)
     with progress.stage("people: write", total=n) as tick:
         for i in range(n):
             atomic_write_image(ws.people_path(i), (result.masks[i] * 255).astype(np.uint8))
