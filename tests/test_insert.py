@@ -269,3 +269,19 @@ def test_command_end_to_end_and_bad_input(small_synth_clip, tmp_path):
     assert not bad.exists()
     res = runner.invoke(main, args)  # exists
     assert res.exit_code != 0 and "already exists" in res.output
+
+
+def test_object_behind_the_camera_leaves_the_frame_unchanged(small_synth_clip, renderer):
+    from mcfx.effects.insert import screen_box
+
+    clip = small_synth_clip
+    cam = clip.cameras[0]
+    behind = cam.center - 2.0 * cam.world_to_cam[2, :3]  # two units behind the camera
+    obj_mesh = sphere(0.2)
+    pl = place_object(obj_mesh, behind, camera_up(cam), -cam.world_to_cam[2, :3], size=0.4)
+    obj = transform_mesh(obj_mesh, pl.object_to_world)
+    assert screen_box([obj], cam, (clip.width, clip.height)) is None
+    out, cov = composite_frame(renderer, clip.frames[0], clip.depth[0], cam, obj, None,
+                               default_light(camera_up(cam), cam), InsertParams())
+    np.testing.assert_array_equal(out, clip.frames[0])
+    assert cov.sum() == 0

@@ -303,35 +303,70 @@ class InsertParams:
     light_dir_world: tuple[float, float, float] | None = None  # default: from above, slightly in front
 
 
+def screen_box(meshes: Sequence[MeshData], camera: Camera, size: tuple[int, int], margin: int = 2
+               ) -> tuple[int, int, int, int] | None:
+    """Pixel box (x0, y0, x1, y1) of the image (W, H) = size that the meshes' vertices project into (plus a
+    margin); the whole image when a vertex is behind the camera; None when they are all out of view."""
+    W, H = size
+    pts = np.concatenate([transform_points(camera.world_to_cam, m.vertices) for m in meshes])
+    if (pts[:, 2] <= 1e-6).all():
+        return None
+    if (pts[:, 2] <= 1e-6).any():
+        return 0, 0, W, H
+    uv = pts[:, :2] / pts[:, 2:] * [camera.K[0, 0], camera.K[1, 1]] + camera.K[:2, 2]
+    uv[:, 0] += camera.K[0, 1] * pts[:, 1] / pts[:, 2]
+    x0, y0 = np.floor(uv.min(0)).astype(int) - margin
+    x1, y1 = np.ceil(uv.max(0)).astype(int) + margin + 1
+    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
+    if x0 >= x1 or y0 >= y1:
+        return None
+    return int(x0), int(y0), int(x1), int(y1)
+
+
 def composite_frame(renderer: Renderer, frame: np.ndarray, scene_depth: np.ndarray, camera_out: Camera,
                     obj: MeshData, shadow: MeshData | None, light_world: np.ndarray, params: InsertParams
                     ) -> tuple[np.ndarray, np.ndarray]:
     """One output frame (H, W, 3) uint8 and the object's visible coverage (H, W) float in [0, 1].
 
     frame: (H, W, 3) uint8; scene_depth: (H, W) float z-depth at the output size; camera_out: the frame's
-    camera with K for (W, H); obj/shadow: world meshes."""
+    camera with K for (W, H); obj/shadow: world meshes. Only the object's (and shadow's) screen box is
+    rendered, at `params.supersample` x the output resolution."""
     H, W = frame.shape[:2]
+    cov_full = np.zeros((H, W), np.float32)
+    box = screen_box([obj] + ([shadow] if shadow is not None else []), camera_out, (W, H))
+    if box is None:
+        return frame.copy(), cov_full
+    x0, y0, x1, y1 = box
+    bw, bh = x1 - x0, y1 - y0
     ss = max(1, int(params.supersample))
-    size = (W * ss, H * ss)
-    K = scale_intrinsics(camera_out.K, ss, ss)
+    size = (bw * ss, bh * ss)
+    K_box = camera_out.K.copy()
+    K_box[0, 2] -= x0
+    K_box[1, 2] -= y0
+    K = scale_intrinsics(K_box, ss, ss)
     light_cam = camera_out.world_to_cam[:3, :3] @ light_world
-    scene = cv2.resize(scene_depth.astype(np.float32), size, interpolation=cv2.INTER_NEAREST) if ss > 1 else scene_depth
-    out = frame.astype(np.float32) / 255.0
+    scene = scene_depth[y0:y1, x0:x1].astype(np.float32)
+    if ss > 1:
+        scene = cv2.resize(scene, size, interpolation=cv2.INTER_NEAREST)
+    out = frame[y0:y1, x0:x1].astype(np.float32) / 255.0
     if shadow is not None:
         sh = renderer.render_mesh(shadow, camera_out.world_to_cam, K, size, lit=False)
         on_ground = sh.mask & (np.abs(sh.depth - scene) <= params.shadow_tolerance * scene)
         a = np.where(on_ground, sh.color[..., 3], 0.0).astype(np.float32)
-        a = cv2.resize(a, (W, H), interpolation=cv2.INTER_AREA) if ss > 1 else a
+        a = cv2.resize(a, (bw, bh), interpolation=cv2.INTER_AREA) if ss > 1 else a
         out = out * (1.0 - a[..., None])
     r = renderer.render_mesh(obj, camera_out.world_to_cam, K, size, light_dir=tuple(light_cam), ambient=params.ambient)
     vis = r.mask & (r.depth < scene * (1.0 + params.depth_tolerance))
     cov = vis.astype(np.float32)
     rgb = r.color[..., :3] * cov[..., None]
     if ss > 1:
-        cov = cv2.resize(cov, (W, H), interpolation=cv2.INTER_AREA)
-        rgb = cv2.resize(rgb, (W, H), interpolation=cv2.INTER_AREA)
+        cov = cv2.resize(cov, (bw, bh), interpolation=cv2.INTER_AREA)
+        rgb = cv2.resize(rgb, (bw, bh), interpolation=cv2.INTER_AREA)
     out = out * (1.0 - cov[..., None]) + rgb
-    return np.clip(out * 255.0 + 0.5, 0, 255).astype(np.uint8), cov
+    image = frame.copy()
+    image[y0:y1, x0:x1] = np.clip(out * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    cov_full[y0:y1, x0:x1] = cov
+    return image, cov_full
 
 
 def default_light(up: np.ndarray, camera: Camera) -> np.ndarray:
