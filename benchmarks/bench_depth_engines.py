@@ -12,7 +12,13 @@ median relative reprojection disagreement of static points between consecutive f
 
 from __future__ import annotations
 
-import argparse
+import os
+
+# one core per engine, as budgeted (set before numpy/scipy load their thread pools)
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
 import platform
 import time
 
@@ -127,12 +133,13 @@ def run(frames: int, width: int, height: int, seed: int, dpp_mode: str, n_people
     rows, extra = {}, {}
     geo = GeometricEngine()
     for eng in (geo, NearestFillEngine(), InpaintEngine()):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         preds = eng.predict(inputs)
         dt = (time.perf_counter() - t0) / len(inputs)
+        dc = (time.process_time() - c0) / len(inputs)
         rows[eng.name] = clip_metrics(preds, gts, humans)
         tc = temporal_consistency(preds, cams, [~h for h in humans])
-        extra[eng.name] = {"s/frame": f"{dt:.3f}", "temporal": f"{tc:.4f}"}
+        extra[eng.name] = {"s/frame wall": f"{dt:.3f}", "s/frame CPU": f"{dc:.3f}", "temporal": f"{tc:.4f}"}
     kinds: dict[str, int] = {}
     for rep in geo.last_priors:
         for p in rep:
@@ -145,8 +152,9 @@ def run(frames: int, width: int, height: int, seed: int, dpp_mode: str, n_people
           f"(scene points + 0.3% noise). Clip generated in {t_gen:.1f} s.\n")
     print(format_table(rows, extra))
     print(f"\nPerson priors chosen by the geometric engine: {kinds}; floor plane found: {geo.last_floor is not None}.")
-    print(f"Machine: {platform.processor() or platform.machine()}, 1 process. Metrics: lower is better; "
-          "'temporal' = median relative reprojection disagreement of static points, consecutive frames.")
+    print(f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, 1 thread, load average "
+          f"{os.getloadavg()[0]:.1f} (wall time grows with the load; CPU time is this process's own). Metrics: lower "
+          "is better; 'temporal' = median relative reprojection disagreement of static points, consecutive frames.")
     return rows
 
 

@@ -235,8 +235,8 @@ def wls_complete(
     # Symmetric Jacobi scaling, so the stopping test is relative to each pixel's own coupling: weakly
     # connected regions (a thin gap between legs, lost at the coarse level) must converge too.
     s = 1.0 / np.sqrt(A.diagonal())
-    S = sp.diags(s)
-    As = (S @ A @ S).tocsr()
+    rows = np.repeat(np.arange(A.shape[0]), np.diff(A.indptr))
+    As = sp.csr_matrix((A.data * s[rows] * s[A.indices], A.indices, A.indptr), shape=A.shape)
     xs, _ = spla.cg(As, s * b, x0=x0 / s, rtol=tol, maxiter=max_iter)
     return (s * xs).reshape(h, w)
 
