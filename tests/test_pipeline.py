@@ -1,0 +1,98 @@
+"""`mcfx depth` end to end on a generated clip: accuracy against exact ground truth, caching, resume, errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from mcfx.cli import main
+from mcfx.errors import NoParallaxError
+from mcfx.pipeline import DepthOptions, run_depth
+from mcfx.synth import SceneConfig, generate_clip
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def depth_run(small_synth_clip, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("pipeline")
+    video = folder / "clip.mp4"
+    small_synth_clip.write_video(video)
+    summary = run_depth(video, folder / "clip.mcfx", DepthOptions(engine="geometric", exports=("png16",)))
+    return small_synth_clip, video, summary
+
+
+def _global_scale_errors(clip, ws_path):
+    pred = np.stack([np.load(ws_path / "depth" / f"{i:05d}.npy") for i in range(len(clip.depth))])
+    gt, people = clip.depth, clip.person_ids > 0
+    scale = np.exp(np.median(np.log(gt[~people]) - np.log(pred[~people])))  # one scale for the whole clip
+    rel = np.abs(pred * scale - gt) / gt
+    return pred, rel, people
+
+
+def test_depth_for_every_frame_matches_ground_truth(depth_run):
+    clip, _, summary = depth_run
+    ws = summary.workspace
+    pred, rel, people = _global_scale_errors(clip, Path(ws))
+    assert pred.shape == clip.depth.shape and np.isfinite(pred).all() and pred.min() > 0
+    assert summary.registered == len(clip.depth)
+    assert np.median(rel[~people]) < 0.04
+    assert np.percentile(rel[~people], 75) < 0.10
+    # people get their own depth (ground-contact prior), not the depth of the wall behind them
+    wall_error = np.abs(clip.background_depth - clip.depth) / clip.depth
+    print("people median rel", np.median(rel[people]), "wall behind", np.median(wall_error[people]))
+    assert np.median(rel[people]) < 0.25
+    assert np.median(rel[people]) < 0.5 * np.median(wall_error[people])
+    assert summary.temporal_consistency is not None and summary.temporal_consistency < 0.05
+
+
+def test_rerun_reuses_every_stage_and_a_changed_option_recomputes_downstream_only(depth_run):
+    clip, video, summary = depth_run
+    ws = Path(summary.workspace)
+    stamp = {p: p.stat().st_mtime_ns for p in [ws / "cameras.json", ws / "depth" / "00003.npy"]}
+    run_depth(video, ws, DepthOptions(engine="geometric", exports=("png16",)))
+    assert all(p.stat().st_mtime_ns == t for p, t in stamp.items())
+    run_depth(video, ws, DepthOptions(engine="geometric", n_sources=2))
+    assert (ws / "cameras.json").stat().st_mtime_ns == stamp[ws / "cameras.json"]
+    assert (ws / "depth" / "00003.npy").stat().st_mtime_ns != stamp[ws / "depth" / "00003.npy"]
+    manifest = json.loads((ws / "manifest.json").read_text())
+    assert manifest["stages"]["pairs"]["params"]["n_sources"] == 2
+
+
+def test_interrupted_depth_stage_resumes(depth_run):
+    clip, video, summary = depth_run
+    ws = Path(summary.workspace)
+    manifest = json.loads((ws / "manifest.json").read_text())
+    manifest["stages"]["depth"]["complete"] = False  # as if killed during the depth stage
+    (ws / "manifest.json").write_text(json.dumps(manifest))
+    kept = ws / "depth" / "00000.npy"
+    kept_time = kept.stat().st_mtime_ns
+    (ws / "depth" / "00005.npy").unlink()
+    run_depth(video, ws, DepthOptions(engine="geometric", n_sources=2))
+    assert (ws / "depth" / "00005.npy").exists() and kept.stat().st_mtime_ns == kept_time
+
+
+def test_cli_json_summary(depth_run):
+    _, video, summary = depth_run
+    result = CliRunner().invoke(main, ["depth", str(video), "-o", summary.workspace, "--engine", "geometric",
+                                       "--sources", "2", "--json", "--quiet"])
+    assert result.exit_code == 0, result.output
+    doc = json.loads(result.stdout)
+    assert doc["frames"] == 24 and doc["engine"] == "geometric" and doc["registered"] == 24
+
+
+def test_static_camera_says_no_parallax(tmp_path, monkeypatch):
+    monkeypatch.setenv("MCFX_HOME", str(tmp_path / "home"))  # no single-view checkpoint installed
+    clip = generate_clip(SceneConfig(n_frames=16, width=256, height=144, seed=1, camera_motion="static"))
+    video = tmp_path / "static.mp4"
+    clip.write_video(video)
+    with pytest.raises(NoParallaxError):
+        run_depth(video, tmp_path / "ws", DepthOptions())
+    result = CliRunner().invoke(main, ["depth", str(video), "-o", str(tmp_path / "ws"), "--quiet"])
+    assert result.exit_code == 3
+    assert "moving camera" in result.stderr or "parallax" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
