@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from mcfx.engines.base import FrameInputs
 from mcfx.engines.baselines import InpaintEngine, NearestFillEngine, inpaint_log_depth, nearest_valid_fill
 from mcfx.engines.weight_free import GeometricEngine, Plane, fit_floor_plane, wls_complete
 from mcfx.geometry import Camera
-from mcfx.metrics import clip_metrics, depth_metrics
+from mcfx.metrics import clip_metrics
 
 FLOOR_Y = 1.5  # world y is down (like the camera); the floor is y = 1.5, the camera height 1.5
 
@@ -83,7 +84,6 @@ def _frame(cam, people, seed=0, box=True, static_people=(), holes=0.04):
     jump = np.abs(np.diff(log_d, axis=0)) > 0.05
     edge[1:] |= jump
     edge[:-1] |= jump
-    from scipy import ndimage
 
     edge = ndimage.binary_dilation(edge, iterations=2)
     blobs = ndimage.gaussian_filter(rng.normal(size=depth.shape), 4) > np.quantile(

@@ -23,7 +23,7 @@ Output: (H, W) float32 camera z in the solve's scene units, every pixel > 0.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Sequence
 
 import cv2
@@ -34,7 +34,7 @@ from scipy import ndimage
 
 from mcfx.engines.base import FrameInputs
 from mcfx.engines.baselines import fallback_depth
-from mcfx.geometry import Camera, backproject, pixel_grid, transform_points
+from mcfx.geometry import Camera, transform_points
 from mcfx.progress import Progress
 
 
@@ -324,9 +324,11 @@ class GeometricParams:
 
 
 class GeometricEngine:
-    """Weight-free DepthEngine (see module docstring). Stateless between calls except its parameters.
+    """Weight-free DepthEngine (see module docstring).
 
-    floor_plane: a known world floor plane to use instead of fitting one (e.g. from a longer batch).
+    floor_plane: a known world floor plane (e.g. `floor_from_points` over the clip's SfM model) to use
+    instead of fitting one per `predict` batch. After each call, `last_floor` and `last_priors` (per
+    frame, one PersonPrior per person instance) say what was used, for reports and tests.
     """
 
     name = "geometric"
