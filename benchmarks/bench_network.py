@@ -2,6 +2,7 @@
 the fast path (BN folded + channels_last + bf16 autocast), batch 1 and 4, for 3 / 6 / 7 input channels.
 
     python benchmarks/bench_network.py [--channels 3,6,7] [--batches 1,4] [--repeats 1] [--size 512x288]
+                                       [--threads N] [--clock wall|cpu]
 
 Ratios are against the plain fp32 NCHW model of the same channel count and batch, measured in the same run.
 Random weights (no checkpoint is needed for timing). A second table gives the fast path's deviation from
@@ -12,6 +13,7 @@ BN statistics, with the fp32 model's own sensitivity to a 0.1 % input change as 
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import time
 
@@ -43,13 +45,13 @@ class PlainRunner:
             return self.model(x.contiguous(memory_format=fmt))
 
 
-def seconds_per_frame(runner, x: torch.Tensor, repeats: int) -> float:
+def seconds_per_frame(runner, x: torch.Tensor, repeats: int, clock) -> float:
     runner(x[:1])  # warm-up: oneDNN primitive creation, autocast weight casts
     best = float("inf")
     for _ in range(repeats):
-        start = time.perf_counter()
+        start = clock()
         runner(x)
-        best = min(best, time.perf_counter() - start)
+        best = min(best, clock() - start)
     return best / x.shape[0]
 
 
@@ -70,13 +72,22 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--size", default="512x288", help="WxH, multiples of 16")
     parser.add_argument("--no-accuracy", action="store_true", help="skip the deviation table")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
+    parser.add_argument("--clock", choices=["wall", "cpu"], default="wall",
+                        help="wall: elapsed seconds; cpu: CPU seconds of this process (use with --threads 1 "
+                             "when other jobs share the cores, so their load does not enter the figure)")
     args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    clock = time.perf_counter if args.clock == "wall" else time.process_time
     w, h = (int(v) for v in args.size.split("x"))
     channels = [int(c) for c in args.channels.split(",")]
     batches = [int(b) for b in args.batches.split(",")]
 
     print(f"CPU: {platform.processor() or platform.machine()}, torch {torch.__version__}, "
-          f"{torch.get_num_threads()} threads, native bf16: {cpu_bf16_supported()}, size {w}x{h}\n")
+          f"{torch.get_num_threads()} threads, native bf16: {cpu_bf16_supported()}, size {w}x{h}, "
+          f"load average at start {os.getloadavg()[0]:.1f} (other processes share the cores), "
+          f"clock: {args.clock} seconds\n")
     print("| channels | batch | plain fp32 NCHW s/frame | channels_last s/frame | ratio | "
           "folded+bf16+channels_last s/frame | ratio |")
     print("|---|---|---|---|---|---|---|")
@@ -89,9 +100,9 @@ def main() -> None:
         fast = FastHourglass(model, dtype="bf16")
         for b in batches:
             x = smooth_input(b, c, h, w)
-            t_plain = seconds_per_frame(plain, x, args.repeats)
-            t_cl = seconds_per_frame(cl, x, args.repeats)
-            t_fast = seconds_per_frame(fast, x, args.repeats)
+            t_plain = seconds_per_frame(plain, x, args.repeats, clock)
+            t_cl = seconds_per_frame(cl, x, args.repeats, clock)
+            t_fast = seconds_per_frame(fast, x, args.repeats, clock)
             print(f"| {c} | {b} | {t_plain:.3f} | {t_cl:.3f} | {t_plain / t_cl:.2f}x | {t_fast:.3f} | "
                   f"{t_plain / t_fast:.2f}x |", flush=True)
 
