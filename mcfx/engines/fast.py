@@ -1,10 +1,14 @@
 """Fast inference for HourglassModel: batch norm folded into the convolutions, channels_last memory
 layout, bf16 autocast where the CPU has native bf16 (AVX512-BF16 / AMX), batched frames.
 
-Accuracy (random weights with calibrated BN statistics; see tests/test_hourglass.py and
-benchmarks/bench_network.py): folding alone changes log depth by < 1e-4 (fp32 rounding); folding +
-bf16 autocast changes it by at most ~1e-2 in log depth (1 %) and typically ~1e-3, against an output
-spread of ~1. The plain fp32 model stays the reference (``FastHourglass(..., dtype="fp32")``).
+Measured deviation from the plain fp32 model (tests/test_hourglass.py, benchmarks/bench_network.py):
+- folding + channels_last, fp32: max |d log depth| < 1e-4 (random weights, calibrated BN statistics,
+  output std 0.4): rounding only.
+- + bf16 autocast, default-initialised random weights: max 6.1e-4, median 8.5e-5 at 512x288
+  (test bound 5e-3 at 64x96). Random weights with calibrated BN statistics are chaotic (a 0.1 % input
+  change moves their fp32 output by up to 0.13), so there bf16 differs by up to 0.33; trained weights
+  were not available to measure. ``dtype="fp32"`` is the exact fast path.
+Speed at 512x288, one core: 0.34-0.40 s/frame vs 2.05 s plain fp32 (4.6-6.0x).
 """
 
 from __future__ import annotations
