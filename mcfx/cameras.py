@@ -56,14 +56,17 @@ class Attempt:
     keyframe_neighbours: int = 5   # each keyframe is matched with this many following keyframes
     focal_factor: float = 1.2      # initial focal = factor * max(W, H) (1.2 is COLMAP's; 0.87 = 60 deg FOV)
     use_masks: bool = True         # leave person pixels out of the features (when masks are given)
-    refine_k1: bool = False        # let the mapper refine SIMPLE_RADIAL's k1 (poorly constrained by pans)
+    refine_k1: bool = True         # let the mapper refine SIMPLE_RADIAL's k1
+    quadratic_pairs: bool = True   # also match keyframes 2, 4, 8, ... keyframes apart (long tracks, wide angles)
 
 
+# Cheap, different settings first: two that pass and agree end the search. first_octave=-1 was tried
+# (more features) but costs ~4x the extraction time and did not rescue the clips that failed here.
 DEFAULT_ATTEMPTS: tuple[Attempt, ...] = (
     Attempt("base"),
     Attempt("fov60-dense", keyframe_motion_px=10.0, max_keyframe_gap=3, keyframe_neighbours=6, focal_factor=0.87),
-    Attempt("wide-keyframes", keyframe_motion_px=25.0, max_keyframe_gap=6, keyframe_neighbours=4),
-    Attempt("fine-features", first_octave=-1, keyframe_motion_px=15.0, max_keyframe_gap=4, focal_factor=0.87),
+    Attempt("no-masks", keyframe_motion_px=12.0, max_keyframe_gap=4, keyframe_neighbours=6, use_masks=False),
+    Attempt("wide-keyframes", keyframe_motion_px=20.0, max_keyframe_gap=5, keyframe_neighbours=5, focal_factor=0.87),
 )
 
 
@@ -106,6 +109,7 @@ class AttemptReport:
     n_models: int
     n_registered: int
     focal: float
+    focal_radial: float  # focal of the SIMPLE_RADIAL solve, before the pinhole refit
     k1: float
     median_tri_angle_deg: float
     mean_reprojection_error_px: float
@@ -132,7 +136,18 @@ class SolveDiagnostics:
     seconds: float
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """JSON-safe dict (NaN -> None, so the file stays strict JSON)."""
+        return _json_safe(asdict(self))
+
+
+def _json_safe(obj):
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    return obj
 
 
 @dataclass(frozen=True)
@@ -284,7 +299,9 @@ def _diagnostics_from_dict(d: dict) -> SolveDiagnostics | None:
         p = d["parallax"]
         parallax = ParallaxCheck(p["median_displacement_px"], p["homography_residual_px"], tuple(p["gaps"]),
                                  p["n_pairs"], p["n_matches"])
-        attempts = tuple(AttemptReport(**{**a, "failed": tuple(a["failed"])}) for a in d["attempts"])
+        nan = float("nan")
+        attempts = tuple(AttemptReport(**{**{k: (nan if v is None else v) for k, v in a.items()},
+                                          "failed": tuple(a["failed"])}) for a in d["attempts"])
         return SolveDiagnostics(d["verdict"], d["focal"], d["k1"], d["mean_reprojection_error_px"],
                                 d["median_tri_angle_deg"], parallax, attempts, d["chosen_attempt"],
                                 d["agreement"], d["seconds"])
@@ -322,7 +339,7 @@ class _Scratch:
             for i, m in enumerate(masks):
                 person = cv2.dilate(m.astype(np.uint8), kernel) if r > 0 else m.astype(np.uint8)
                 cv2.imwrite(str(self.mask_dir / (_name(i) + ".png")), np.where(person > 0, 0, 255).astype(np.uint8))
-        self._dbs: dict[tuple[int, bool], Path] = {}
+        self._extracted: dict[tuple[int, bool], set[int]] = {}
         self._image_ids: dict[tuple[int, bool], dict[str, int]] = {}
         self._keypoints: dict[tuple[int, int], np.ndarray] = {}
         self._matched: dict[int, set[tuple[int, int]]] = {}
@@ -331,12 +348,16 @@ class _Scratch:
     def device(self):
         return self.pycolmap.Device.cpu
 
-    def db(self, feat: tuple[int, bool]) -> Path:
-        """Database with features of every frame for this SIFT setting (extracted on first use)."""
-        if feat in self._dbs:
-            return self._dbs[feat]
-        pc = self.pycolmap
+    def db(self, feat: tuple[int, bool], frames: list[int] | None = None) -> Path:
+        """Database of this feature setting holding the features of `frames` (default: every frame);
+        extracts only what is missing, so a quick pre-check on a few frames costs no extra work later."""
+        want = set(range(self.n)) if frames is None else set(frames)
+        have = self._extracted.setdefault(feat, set())
         path = self.root / f"db_oct{feat[0]}_mask{int(feat[1])}.db"
+        missing = sorted(want - have)
+        if not missing:
+            return path
+        pc = self.pycolmap
         ext = pc.FeatureExtractionOptions()
         ext.sift.first_octave = feat[0]
         ext.num_threads = self.options.num_threads
@@ -345,29 +366,36 @@ class _Scratch:
         reader.camera_model = "SIMPLE_RADIAL"
         if feat[1] and self.mask_dir is not None:
             reader.mask_path = self.mask_dir
-        pc.extract_features(path, self.images, camera_mode=pc.CameraMode.SINGLE, reader_options=reader,
+        if have:  # later batches must share the first batch's camera (one camera for the clip)
+            db = pc.Database.open(path)
+            try:
+                reader.existing_camera_id = db.read_all_cameras()[0].camera_id
+            finally:
+                db.close()
+        pc.extract_features(path, self.images, image_names=[_name(i) for i in missing],
+                            camera_mode=pc.CameraMode.SINGLE, reader_options=reader,
                             extraction_options=ext, device=self.device())
         db = pc.Database.open(path)
         try:
             ids = {im.name: im.image_id for im in db.read_all_images()}  # ids differ between databases
             self._image_ids[feat] = ids
-            for i in range(self.n):
+            for i in missing:
                 self._keypoints[(feat, i)] = db.read_keypoints(ids[_name(i)])[:, :2].astype(np.float64)
         finally:
             db.close()
-        self._dbs[feat] = path
-        self._matched[feat] = set()
+        have.update(missing)
+        self._matched.setdefault(feat, set())
         return path
 
     def keypoints(self, feat: tuple[int, bool], i: int) -> np.ndarray:
         """(K, 2) keypoint pixel positions of frame i (COLMAP: pixel centre at +0.5)."""
-        self.db(feat)
+        self.db(feat, [i])
         return self._keypoints[(feat, i)]
 
     def match(self, feat: tuple[int, bool], pairs: list[tuple[int, int]]) -> None:
         """Match and geometrically verify the given frame pairs (skips pairs already matched)."""
         pc = self.pycolmap
-        path = self.db(feat)
+        path = self.db(feat, sorted({i for pair in pairs for i in pair}))
         todo = sorted({(min(a, b), max(a, b)) for a, b in pairs if a != b} - self._matched[feat])
         if not todo:
             return
@@ -385,7 +413,7 @@ class _Scratch:
         """(M, 2) int keypoint indices (in a, in b) of the verified matches of an already matched pair."""
         key = (feat, a, b)
         if key not in self._matches:
-            db = self.pycolmap.Database.open(self.db(feat))
+            db = self.pycolmap.Database.open(self.db(feat, [a, b]))
             try:
                 lo, hi = min(a, b), max(a, b)
                 ids = self._image_ids[feat]
@@ -464,6 +492,20 @@ def select_keyframes(motion_px: np.ndarray, target_px: float, max_gap: int) -> l
     return keys
 
 
+def keyframe_pairs(keys: list[int], neighbours: int, quadratic: bool) -> list[tuple[int, int]]:
+    """Frame pairs to match among keyframes: each with its next `neighbours` keyframes, plus (quadratic)
+    keyframes 2^k apart, like COLMAP's sequential matcher; long gaps give long tracks and wide angles."""
+    out = set()
+    for a in range(len(keys)):
+        for b in range(a + 1, min(len(keys), a + 1 + neighbours)):
+            out.add((keys[a], keys[b]))
+        step = 1
+        while quadratic and a + step < len(keys):
+            out.add((keys[a], keys[a + step]))
+            step *= 2
+    return sorted(out)
+
+
 @dataclass
 class _Result:
     """Mutable working result of one attempt (internal)."""
@@ -500,8 +542,7 @@ def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, opt
     n, w, h = scratch.n, scratch.w, scratch.h
     oc = (attempt.first_octave, attempt.use_masks and scratch.mask_dir is not None)
     keys = select_keyframes(motion_px, attempt.keyframe_motion_px, attempt.max_keyframe_gap)
-    kpairs = [(keys[a], keys[b]) for a in range(len(keys))
-              for b in range(a + 1, min(len(keys), a + 1 + attempt.keyframe_neighbours))]
+    kpairs = keyframe_pairs(keys, attempt.keyframe_neighbours, attempt.quadratic_pairs)
     scratch.match(oc, kpairs)
     scratch.set_focal(oc, attempt.focal_factor * max(w, h))
 
@@ -514,13 +555,13 @@ def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, opt
 
     def report(**kw) -> AttemptReport:
         base = dict(name=attempt.name, n_keyframes=len(keys), n_models=len(models), n_registered=0,
-                    focal=float("nan"), k1=float("nan"), median_tri_angle_deg=float("nan"),
+                    focal=float("nan"), focal_radial=float("nan"), k1=float("nan"), median_tri_angle_deg=float("nan"),
                     mean_reprojection_error_px=float("nan"), min_points_per_frame=0,
                     seconds=time.perf_counter() - t0, failed=("no model",))
         base.update(kw)
         return AttemptReport(**base)
 
-    models = {k: r for k, r in models.items() if r.num_reg_images() >= 2}
+    models = {k: r for k, r in models.items() if r.num_reg_images() >= 2 and r.num_points3D() >= 10}
     if not models:
         return _Result(report())
     rec = max(models.values(), key=lambda r: r.num_reg_images())
@@ -616,7 +657,7 @@ def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, opt
         failed.append(f"|k1| = {abs(k1):.2f} (>= {options.max_abs_k1:g})")
     if not (0.1 * max(w, h) < f < 10 * max(w, h)):
         failed.append(f"focal {f:.0f} px is implausible")
-    res.report = report(n_registered=n_reg, focal=f, k1=k1, median_tri_angle_deg=tri,
+    res.report = report(n_registered=n_reg, focal=f, focal_radial=focal_radial, k1=k1, median_tri_angle_deg=tri,
                         mean_reprojection_error_px=float(all_err.mean()) if len(all_err) else float("nan"),
                         min_points_per_frame=int(min(counts)) if counts else 0, failed=tuple(failed))
     return res
@@ -752,12 +793,11 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
         scratch = _Scratch(frames, None if masks is None else np.asarray(masks, bool), options, root)
         a0 = options.attempts[0]
         oc0 = (a0.first_octave, a0.use_masks and scratch.mask_dir is not None)
-        with progress.stage("cameras: features", total=1) as tick:
+        with progress.stage("cameras: parallax check", total=1) as tick:
             wide, gaps = _wide_gap_pairs(n)
-            scratch.match(oc0, [(i, i + 1) for i in range(n - 1)] + wide)
+            scratch.match(oc0, wide)  # features of these few frames only: a static camera stops here
+            parallax = measure_parallax(scratch, oc0, wide, gaps)
             tick.advance()
-        motion = np.array([_median_motion(scratch, oc0, i, i + 1) for i in range(n - 1)])
-        parallax = measure_parallax(scratch, oc0, wide, gaps)
         progress.message(f"cameras: median motion across {'/'.join(map(str, gaps))}-frame gaps "
                          f"{parallax.median_displacement_px:.2f} px, homography residual "
                          f"{parallax.homography_residual_px:.2f} px")
@@ -771,6 +811,10 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
                 f"{parallax.median_displacement_px:.2f} px across {max(gaps)} frames "
                 f"(< {options.static_displacement_px:g} px)",
                 "depth from parallax needs a moving (hand-held, walking) camera")
+        with progress.stage("cameras: features", total=1) as tick:
+            scratch.match(oc0, [(i, i + 1) for i in range(n - 1)])
+            tick.advance()
+        motion = np.array([_median_motion(scratch, oc0, i, i + 1) for i in range(n - 1)])
 
         results: list[_Result] = []
         accepted: tuple[_Result, _Result, float, float] | None = None
@@ -823,7 +867,9 @@ def _failure(results: list[_Result], parallax: ParallaxCheck, options: SolveOpti
     """The honest error for a clip without a trusted solve, with the numbers that led to it."""
     reports = [r.report for r in results]
     best = max(results, key=lambda r: (r.report.passed, r.report.n_registered))
-    angles = [r.median_tri_angle_deg for r in reports if np.isfinite(r.median_tri_angle_deg)]
+    # angles of solves with plausible intrinsics only (a nonsense k1 or focal makes any angle meaningless)
+    plausible = [r for r in reports if not any(f.startswith(("|k1|", "focal")) for f in r.failed)]
+    angles = [r.median_tri_angle_deg for r in plausible if np.isfinite(r.median_tri_angle_deg)]
     angle = max(angles) if angles else 0.0
     summary = "; ".join(f"{r.name}: {r.n_registered}/{n} frames, {r.n_models} model(s)"
                         + (f", {', '.join(r.failed)}" if r.failed else ", passed") for r in reports)

@@ -1,0 +1,167 @@
+"""Camera solve: exact ground truth on a generated clip, the no-parallax refusals, file formats, real footage."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mcfx.cameras import (CameraSolve, SolveOptions, _interpolate_pose, format_frame_ranges, keyframe_pairs,
+                          load_solve, save_solve, select_keyframes, solve_cameras)
+from mcfx.errors import McfxError, NoParallaxError
+from mcfx.geometry import Camera, umeyama_similarity
+from mcfx.pairs import frames_without_pair, select_pairs
+
+from .conftest import SMALL_SYNTH_CONFIG, cached_clip
+
+SHARED = Path(__file__).resolve().parents[2] / "shared"
+
+
+def _centre_errors(est: list[Camera], gt: list[Camera]) -> np.ndarray:
+    """Per-frame camera-centre error after a similarity alignment, as a fraction of the GT path length."""
+    e = np.array([c.center for c in est])
+    g = np.array([c.center for c in gt])
+    s, R, t = umeyama_similarity(e, g)
+    path = np.linalg.norm(np.diff(g, axis=0), axis=1).sum()
+    return np.linalg.norm(s * e @ R.T + t - g, axis=1) / path
+
+
+# ---------------------------------------------------------------- small pure pieces
+
+def test_umeyama_recovers_similarity():
+    rng = np.random.default_rng(1)
+    src = rng.normal(size=(20, 3))
+    q = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    R = q * np.sign(np.linalg.det(q))
+    dst = 2.5 * src @ R.T + np.array([1.0, -2.0, 0.5])
+    s, R_est, t = umeyama_similarity(src, dst)
+    assert s == pytest.approx(2.5)
+    np.testing.assert_allclose(R_est, R, atol=1e-9)
+    np.testing.assert_allclose(s * src @ R_est.T + t, dst, atol=1e-9)
+
+
+def test_select_keyframes_by_motion():
+    motion = np.array([1.0] * 10 + [20.0] * 5 + [0.0] * 10)  # slow, fast, still
+    keys = select_keyframes(motion, target_px=5.0, max_gap=4)
+    assert keys[0] == 0 and keys[-1] == 25
+    gaps = np.diff(keys)
+    assert gaps.max() <= 4 and gaps.min() >= 1
+    assert keys[:3] == [0, 4, 8]            # slow part: every 4th (max_gap before 5 px)
+    assert {11, 12, 13, 14, 15} <= set(keys)  # fast part: every frame
+
+
+def test_keyframe_pairs_neighbours_and_quadratic():
+    keys = list(range(0, 40, 2))
+    pairs = keyframe_pairs(keys, neighbours=2, quadratic=True)
+    assert (0, 2) in pairs and (0, 4) in pairs and (0, 6) not in pairs  # 3 keyframes apart: neither rule
+    assert (0, 8) in pairs and (0, 16) in pairs and (0, 32) in pairs   # 4, 8, 16 keyframes apart
+    assert all(a < b for a, b in pairs)
+    assert (0, 8) not in keyframe_pairs(keys, neighbours=2, quadratic=False)
+
+
+def test_format_frame_ranges():
+    assert format_frame_ranges([0, 1, 2, 5, 7, 8]) == "0-2, 5, 7-8"
+    assert format_frame_ranges([]) == ""
+
+
+def test_interpolated_pose_lies_between_neighbours():
+    a, b = np.eye(4), np.eye(4)
+    b[:3, 3] = [-2.0, 0.0, 0.0]  # centre at (2, 0, 0)
+    mid = _interpolate_pose({0: a, 4: b}, 1)
+    np.testing.assert_allclose(Camera(np.eye(3), mid).center, [0.5, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(_interpolate_pose({0: a, 4: b}, 6), b)
+
+
+def test_bad_input():
+    with pytest.raises(McfxError, match="only 3 frames"):
+        solve_cameras(np.zeros((3, 32, 32, 3), np.uint8))
+    with pytest.raises(ValueError):
+        solve_cameras(np.zeros((10, 32, 32), np.uint8))
+    with pytest.raises(McfxError, match="could be matched"):  # textureless: nothing to match
+        solve_cameras(np.full((12, 64, 96, 3), 128, np.uint8))
+
+
+def test_json_round_trip_and_malformed(tmp_path):
+    K = np.array([[100.0, 0, 31.5], [0, 100.0, 23.5], [0, 0, 1]])
+    cams = [Camera(K, np.eye(4)), Camera(K, np.diag([1.0, 1.0, 1.0, 1.0]))]
+    solve = CameraSolve(64, 48, 24.0, cams, np.array([True, False]), np.zeros((2, 3)), np.zeros((2, 3), np.uint8),
+                        np.array([0, 2, 2]), np.array([0, 1]), np.zeros((2, 2), np.float32))
+    save_solve(tmp_path, solve)
+    doc = json.loads((tmp_path / "cameras.json").read_text())
+    assert set(doc) >= {"width", "height", "fps", "frames"}
+    assert doc["frames"][1] == {"index": 1, "K": K.tolist(), "world_to_cam": np.eye(4).tolist(), "registered": False}
+    back = load_solve(tmp_path)
+    assert back.width == 64 and back.registered.tolist() == [True, False]
+    np.testing.assert_array_equal(back.observed(0), [0, 1])
+    doc["frames"][0]["K"] = [[1, 2], [3, 4]]
+    with pytest.raises(McfxError, match="malformed"):
+        CameraSolve.from_json(doc)
+
+
+# ---------------------------------------------------------------- ground truth
+
+def test_static_camera_gives_no_parallax_before_solving():
+    clip = cached_clip(dataclasses.replace(SMALL_SYNTH_CONFIG, camera_motion="static"))
+    with pytest.raises(NoParallaxError, match="does not move") as info:
+        solve_cameras(clip.frames, clip.person_ids > 0, fps=clip.fps)
+    assert not hasattr(info.value, "attempts")  # refused before any mapping attempt
+
+
+@pytest.mark.slow
+def test_synthetic_clip_every_frame_registers_and_matches_ground_truth(synth_clip):
+    solve = solve_cameras(synth_clip.frames, synth_clip.person_ids > 0, fps=synth_clip.fps)
+    n = len(synth_clip.frames)
+    assert solve.registered.all()
+    err = _centre_errors(solve.cameras, synth_clip.cameras)
+    assert err.max() < 0.01, err.max()
+    assert solve.diagnostics.verdict == "trusted"
+    assert abs(solve.cameras[0].K[0, 0] / synth_clip.K[0, 0] - 1) < 0.03
+    # rotations agree too (after the same alignment the relative rotations must match)
+    for i in range(0, n - 5, 5):
+        rel_est = solve.cameras[i + 5].world_to_cam[:3, :3] @ solve.cameras[i].world_to_cam[:3, :3].T
+        rel_gt = synth_clip.cameras[i + 5].world_to_cam[:3, :3] @ synth_clip.cameras[i].world_to_cam[:3, :3].T
+        angle = np.degrees(np.arccos(np.clip((np.trace(rel_est.T @ rel_gt) - 1) / 2, -1, 1)))
+        assert angle < 0.3, (i, angle)
+    # sparse anchors: every frame sees points, in front of the camera, at GT depth up to one global scale
+    scales = []
+    for i in range(0, n, 10):
+        uv, z = solve.sparse_depth(i)
+        assert len(z) >= 10 and (z > 0).all()
+        u, v = np.round(uv).astype(int).T
+        keep = (u >= 0) & (u < solve.width) & (v >= 0) & (v < solve.height)
+        gt = synth_clip.depth[i][v[keep], u[keep]]
+        scales.append(np.median(gt / z[keep]))
+    assert np.std(scales) / np.mean(scales) < 0.02
+    # the paper's pairs exist for every frame on a clip with good parallax
+    pairs = select_pairs(solve)
+    assert frames_without_pair(pairs, n) == []
+    assert all(abs(p.ref - p.src) <= 10 and p.overlap >= 0.6 for p in pairs)
+
+
+# ---------------------------------------------------------------- real footage
+
+@pytest.mark.slow
+def test_real_clip_lucia_subset():
+    folder = SHARED / "data" / "davis2016" / "lucia"
+    if not folder.is_dir():
+        pytest.skip(f"shared data not found at {folder}")
+    import cv2
+
+    files = sorted((folder / "JPEGImages").glob("*.jpg"))[:40]
+    frames = np.stack([cv2.resize(cv2.imread(str(f))[:, :, ::-1], (512, 288), interpolation=cv2.INTER_AREA)
+                       for f in files])
+    solve = solve_cameras(frames, fps=24.0, options=SolveOptions())
+    assert solve.registered.mean() >= 0.9
+    d = solve.diagnostics
+    assert d.agreement["focal_rel"] <= 0.1 and d.agreement["path_rel"] <= 0.03
+    assert d.median_tri_angle_deg >= 4.0 and abs(d.k1) < 0.3
+
+
+def test_pure_rotation_gives_no_parallax():
+    clip = cached_clip(dataclasses.replace(SMALL_SYNTH_CONFIG, camera_motion="rotation"))
+    with pytest.raises(NoParallaxError, match="rotates") as info:
+        solve_cameras(clip.frames, clip.person_ids > 0, fps=clip.fps)
+    assert len(info.value.attempts) == len(SolveOptions().attempts)  # it tried, then refused honestly
