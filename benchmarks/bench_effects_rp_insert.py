@@ -8,7 +8,8 @@ from other frames, inpaint the rest) and the baseline cv2.inpaint (Telea) on the
 fraction of hole pixels filled from other frames and the sources rendered per frame. insert: seconds per frame
 of the composited render (gift box, shadow, 2x supersampling) vs plain frame copy. `--upscale 2` renders at
 twice the working resolution (frames upscaled) as the CLI does for source-resolution output.
-Prints a markdown table.
+Prints a markdown table (wall and process CPU time: the CPU column is steadier on a shared machine;
+llvmpipe's render threads count towards it).
 """
 
 from __future__ import annotations
@@ -54,12 +55,12 @@ def main() -> None:
     targets = np.linspace(2, clip.n_frames - 3, args.targets).round().astype(int).tolist()
     renderer = Renderer(create_context())
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     results = list(remove_people(renderer, frames, clip.depth, clip.cameras, masks, indices=targets))
-    t_ours = (time.perf_counter() - t0) / len(targets)
-    t0 = time.perf_counter()
+    t_ours, c_ours = (time.perf_counter() - t0) / len(targets), (time.process_time() - c0) / len(targets)
+    t0, c0 = time.perf_counter(), time.process_time()
     baseline = [inpaint_only(frames[t], masks[t]) for t in targets]
-    t_base = (time.perf_counter() - t0) / len(targets)
+    t_base, c_base = (time.perf_counter() - t0) / len(targets), (time.process_time() - c0) / len(targets)
     ours_psnr = np.mean([psnr(r.image, background[r.index], r.hole) for r in results])
     base_psnr = np.mean([psnr(b, background[r.index], r.hole) for b, r in zip(baseline, results)])
     filled = sum(r.filled_from_frames for r in results) / max(1, sum(r.hole_pixels for r in results))
@@ -72,28 +73,30 @@ def main() -> None:
     anchor = anchor_from_depth(clip.depth[0], cam0, 0.3 * clip.width, 0.85 * clip.height)
     up = clip.floor_plane[:3] * np.sign(clip.floor_plane[:3] @ camera_up(cam0))
     pl = place_object(mesh, anchor, up, cam0.center - anchor, size=0.4)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     n_ins = 0
     for _ in insert_object(renderer, iter(frames), clip.depth, clip.cameras, mesh, pl, Plane(up, float(up @ anchor)),
                            InsertParams()):
         n_ins += 1
-    t_ins = (time.perf_counter() - t0) / n_ins
-    t0 = time.perf_counter()
+    t_ins, c_ins = (time.perf_counter() - t0) / n_ins, (time.process_time() - c0) / n_ins
+    t0, c0 = time.perf_counter(), time.process_time()
     for f in frames:
         f.copy()
-    t_copy = (time.perf_counter() - t0) / len(frames)
+    t_copy, c_copy = (time.perf_counter() - t0) / len(frames), (time.process_time() - c0) / len(frames)
     renderer.release()
 
     H, W = frames.shape[1:3]
     print(f"Synthetic clip {args.frames} frames, output {W}x{H} (depth {clip.width}x{clip.height}), "
           f"GT depth/cameras/masks; {platform.processor() or platform.machine()}, renderer llvmpipe (CPU).\n")
-    print("| effect | method | s / frame | PSNR in person regions (dB) | filled from frames | sources / frame |")
-    print("|---|---|---|---|---|---|")
-    print(f"| remove-people | mcfx (heightfields + inpaint rest) | {t_ours:.3f} | {ours_psnr:.2f} | {filled:.1%} | {n_src:.1f} |")
-    print(f"| remove-people | cv2.inpaint (Telea) baseline | {t_base:.3f} | {base_psnr:.2f} | 0% | - |")
-    print(f"| remove-people | mcfx, frame-filled pixels only | - | {np.mean(framed):.2f} | - | - |")
-    print(f"| insert | mcfx (box + shadow, 2x SS) | {t_ins:.3f} | - | - | - |")
-    print(f"| insert | frame copy (floor) | {t_copy:.5f} | - | - | - |")
+    print("| effect | method | wall s / frame | CPU s / frame | PSNR in person regions (dB) | filled from frames | sources / frame |")
+    print("|---|---|---|---|---|---|---|")
+    print(f"| remove-people | mcfx (heightfields + inpaint rest) | {t_ours:.3f} | {c_ours:.3f} | {ours_psnr:.2f} | {filled:.1%} | {n_src:.1f} |")
+    print(f"| remove-people | cv2.inpaint (Telea) baseline | {t_base:.3f} | {c_base:.3f} | {base_psnr:.2f} | 0% | - |")
+    print(f"| remove-people | mcfx, frame-filled pixels only | - | - | {np.mean(framed):.2f} | - | - |")
+    print(f"| insert | mcfx (box + shadow, 2x SS) | {t_ins:.3f} | {c_ins:.3f} | - | - | - |")
+    print(f"| insert | frame copy (floor) | {t_copy:.5f} | {c_copy:.5f} | - | - | - |")
+    print(f"\nremove-people / cv2.inpaint time ratio (wall): {t_ours / t_base:.1f}x; "
+          f"insert / frame copy: {t_ins / max(t_copy, 1e-9):.0f}x")
 
 
 if __name__ == "__main__":
