@@ -152,3 +152,22 @@ def test_installed_checkpoint_is_found(tmp_path):
     assert engine.num_input == 3 and engine.name == "mannequin"
     with pytest.raises(McfxError, match="not the requested 7"):
         MannequinEngine(src, num_input=7)
+
+
+def test_auto_bf16_is_verified_against_fp32_once():
+    from mcfx.engines.fast import cpu_bf16_supported
+    from tests.test_hourglass import calibrated
+
+    if not cpu_bf16_supported():
+        pytest.skip("no native bf16 on this CPU: auto precision is fp32 already")
+    torch.manual_seed(4)
+    calm = MannequinEngine(HourglassModel(6), precision="auto")  # default init: bf16 error ~5e-4
+    calm.predict([make_frame(11)])
+    assert calm.precision == "bf16" and calm.precision_check["precision"] == "bf16"
+    model = calibrated(6)
+    chaotic = MannequinEngine(model, precision="auto")  # bf16 error ~0.1: must fall back
+    chaotic.predict([make_frame(11)])
+    assert chaotic.precision == "fp32" and chaotic.precision_check["p99_abs_log_depth"] > 0.01
+    forced = MannequinEngine(model, precision="bf16")  # an explicit choice is respected
+    forced.predict([make_frame(11)])
+    assert forced.precision == "bf16" and forced.precision_check is None

@@ -94,6 +94,10 @@ class MannequinEngine:
     poses_known: whether ``FrameInputs.camera`` poses can be used to reproject static pixels in the
         temporal fallback; None = once some frame of the clip had usable D_pp (a real solve).
     reference_depth: median depth given to the first frame when nothing fixes the scale.
+    bf16_tolerance: with precision "auto" and bf16 chosen, the first frame is also run in fp32; if the
+        99th percentile of |d log depth| exceeds this (0.01 = 1 % depth), the engine switches to fp32
+        for good (bf16 accuracy with the real weights could not be measured in advance).
+        ``precision_check`` records the outcome.
 
     ``predict`` keeps the last few aligned frames so consecutive calls on one clip chain smoothly;
     call ``reset()`` before another clip.
@@ -116,6 +120,7 @@ class MannequinEngine:
         temporal_window: int = 3,
         poses_known: bool | None = None,
         reference_depth: float = 1.0,
+        bf16_tolerance: float = 0.01,
         progress: Progress | None = None,
     ):
         model = self._resolve_model(checkpoint, num_input, weights_dir)
@@ -129,6 +134,9 @@ class MannequinEngine:
         self.model = model.eval().to(self.device)
         self.runner = FastHourglass(model, dtype=precision, device=self.device) if fast else None
         self.precision = self.runner.dtype if self.runner is not None else "fp32"
+        # "auto" bf16 is checked once against fp32 on the first frame seen (see _check_bf16)
+        self.bf16_tolerance = bf16_tolerance if precision == "auto" else None
+        self.precision_check: dict | None = None
         self.batch_size = max(1, int(batch_size))
         self.min_align_pixels = min_align_pixels
         self.min_align_confidence = min_align_confidence
@@ -171,6 +179,8 @@ class MannequinEngine:
                     raise ValueError(f"frames of one batch must share a size, got {sorted(shapes)}")
                 x = torch.from_numpy(np.stack([encode_frame(f, self.num_input) for f in chunk]))
                 x, (h, w) = pad_to_multiple(x)
+                if self.precision == "bf16" and self.bf16_tolerance is not None and self.precision_check is None:
+                    self._check_bf16(x[:1])
                 if self.runner is not None:
                     log_depth, conf = self.runner(x)
                 else:
@@ -180,6 +190,20 @@ class MannequinEngine:
                 confs += list(conf[:, 0, :h, :w].float().cpu().numpy())
                 tick.advance(len(chunk))
         return logs, confs
+
+    def _check_bf16(self, x: torch.Tensor) -> None:
+        """Compare the bf16 fast path with fp32 on one input; fall back to fp32 if it deviates too much."""
+        fast, _ = self.runner(x)
+        exact = FastHourglass(self.model, dtype="fp32", device=self.device)
+        ref, _ = exact(x)
+        deviation = (fast - ref).abs().flatten()
+        p99 = float(torch.quantile(deviation, 0.99))
+        keep = p99 <= self.bf16_tolerance
+        self.precision_check = {"p99_abs_log_depth": p99, "max_abs_log_depth": float(deviation.max()),
+                                "tolerance": self.bf16_tolerance, "precision": "bf16" if keep else "fp32"}
+        if not keep:
+            self.runner, self.precision = exact, "fp32"
+            self.progress.message(f"bf16 deviates by {p99:.3g} in log depth (p99) on this checkpoint; using fp32")
 
     def predict_detailed(self, frames: Sequence[FrameInputs]) -> list[MannequinOutput]:
         """Depth plus raw outputs and the alignment of every frame, in order."""
