@@ -285,3 +285,13 @@ def test_floor_from_points_for_a_whole_clip():
     plane = floor_from_points(pts, cams)
     assert plane is not None and plane.distance(np.zeros(3)) == pytest.approx(FLOOR_Y, rel=5e-3)
     assert floor_from_points(pts, [None]) is None
+
+
+def test_uint8_people_mask_is_accepted():
+    import dataclasses
+
+    cam = _camera(72, 128)
+    f, gt, ids = _frame(cam, [(-1.0, 4.5, -0.2)])
+    f8 = dataclasses.replace(f, human_mask=(f.human_mask * 255).astype(np.uint8))
+    a, b = GeometricEngine().predict([f])[0], GeometricEngine().predict([f8])[0]
+    np.testing.assert_allclose(a, b, rtol=1e-5)

@@ -23,6 +23,7 @@ Output: (H, W) float32 camera z in the solve's scene units, every pixel > 0.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -554,6 +555,7 @@ class GeometricEngine:
 
     def predict(self, frames: Sequence[FrameInputs]) -> list[np.ndarray]:
         """Depth (H, W) float32 > 0 for each frame; the floor plane is fitted once over the whole batch."""
+        frames = [f if f.human_mask.dtype == bool else dataclasses.replace(f, human_mask=f.human_mask > 0) for f in frames]
         floor = self.floor_plane if self.floor_plane is not None else self.fit_floor(frames)
         self.last_floor = floor
         self.last_priors = []
