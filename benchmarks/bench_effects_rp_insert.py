@@ -1,6 +1,7 @@
 """remove-people and insert on a synthetic clip: seconds per frame and quality, vs baselines in the same run.
 
     python benchmarks/bench_effects_rp_insert.py [--frames 60] [--width 512 --height 288] [--targets 8] [--upscale 1]
+    python benchmarks/bench_effects_rp_insert.py --temporal WORKSPACE PLATES   # after remove-people --export
 
 Ground-truth depth, cameras and person masks (so the numbers isolate the effects from depth errors).
 remove-people: PSNR in the person regions against the ground-truth background render, for mcfx (heightfields
@@ -34,6 +35,43 @@ def psnr(a, b, m):
     return 10 * np.log10(255.0**2 / max(err, 1e-12))
 
 
+def temporal_check(workspace: str, plates: str) -> None:
+    """Temporal stability of a finished `mcfx remove-people --export PLATES` run: each clean plate t-1 is
+    rendered into frame t (heightfield of its background depth) and compared with clean plate t, inside the
+    filled hole vs a ring of ordinary background around it (median abs difference, 8-bit grey levels)."""
+    from pathlib import Path
+
+    from mcfx.effects.remove_people import _dilate, background_depth_estimate
+    from mcfx.geometry import relative_pose, scale_intrinsics
+    from mcfx.workspace import Workspace
+
+    ws = Workspace.existing(workspace)
+    cams = ws.load_cameras()
+    (W, H), (w, h) = ws.source_size, ws.working_size
+    renderer = Renderer(create_context())
+    plate = lambda i: cv2.cvtColor(cv2.imread(str(Path(plates) / "clean" / f"{i:05d}.png")), cv2.COLOR_BGR2RGB)
+    hole_err, ring_err = [], []
+    for t in range(1, ws.n_frames):
+        fill = cv2.imread(str(Path(plates) / "fill" / f"{t:05d}.png"), cv2.IMREAD_UNCHANGED)
+        hole = fill > 0
+        if not hole.any():
+            continue
+        depth = background_depth_estimate(ws.load_depth(t - 1), _dilate(ws.load_people_mask(t - 1), 2))
+        hf = renderer.heightfield(depth, cams[t - 1].K, plate(t - 1))
+        r = renderer.render_heightfield(hf, relative_pose(cams[t - 1], cams[t]),
+                                        scale_intrinsics(cams[t].K, W / w, H / h), (W, H))
+        hf.release()
+        err = np.abs(r.color.astype(float) - plate(t).astype(float)).mean(-1)
+        ring = _dilate(hole, 30) & ~_dilate(hole, 5)
+        hole_err.append(np.median(err[r.valid & hole]))
+        ring_err.append(np.median(err[r.valid & ring]))
+    renderer.release()
+    print("| region | median abs difference, previous output warped into the current frame |")
+    print("|---|---|")
+    print(f"| filled hole | {np.mean(hole_err):.2f} |")
+    print(f"| background ring around it | {np.mean(ring_err):.2f} |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, default=60)
@@ -42,7 +80,12 @@ def main() -> None:
     ap.add_argument("--targets", type=int, default=8, help="frames to process (spread over the clip)")
     ap.add_argument("--upscale", type=int, default=1, help="output resolution = working resolution x this")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--temporal", nargs=2, metavar=("WORKSPACE", "PLATES"), default=None,
+                    help="instead: temporal stability of a real `mcfx remove-people --export PLATES` run")
     args = ap.parse_args()
+    if args.temporal:
+        temporal_check(*args.temporal)
+        return
 
     clip = generate_clip(SceneConfig(n_frames=args.frames, width=args.width, height=args.height, seed=args.seed))
     masks = clip.person_ids > 0
