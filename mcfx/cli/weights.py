@@ -41,10 +41,16 @@ def install_command(source: str, weights_dir: str | None, force: bool, as_json: 
 @click.option("--json", "as_json", is_flag=True, help="Print the installed checkpoints as JSON.")
 def list_command(weights_dir: str | None, as_json: bool):
     """Show installed checkpoints."""
-    from mcfx.engines.checkpoints import installed_as_dicts, list_installed, resolve_weights_dir
+    from mcfx.engines.checkpoints import installed_as_dicts, list_installed, load_manifest, resolve_weights_dir
 
     items = list_installed(weights_dir)
     where = str(resolve_weights_dir(weights_dir))
     lines = [f"{i.name}  inc_{i.num_input}  {i.size_bytes / 2**20:.1f} MiB  sha256 {i.sha256[:16]}  from {i.source}"
-             for i in items] or [f"no checkpoints installed in {where} (mcfx weights install PATH|URL)"]
+             for i in items]
+    if not items:
+        lines = [f"no checkpoints installed in {where}; install one with `mcfx weights install PATH|URL`"]
+        try:  # the public sources named by the official fetch script (not re-checked by mcfx)
+            lines += ["official sources:"] + [f"  {e['url']}" for e in load_manifest()["checkpoints"]]
+        except (OSError, ValueError, KeyError):
+            pass
     emit({"weights_dir": where, "installed": installed_as_dicts(items)}, as_json, lines)
