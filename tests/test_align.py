@@ -131,3 +131,54 @@ def test_temporal_log_scale_reports_no_overlap():
     logs = np.zeros((H, W))
     mask = np.zeros((H, W), bool)
     assert temporal_log_scale(logs, mask, logs, mask) is None
+
+
+def test_alignment_on_synthetic_clip_gives_consistent_scene_units(small_synth_clip):
+    """A stand-in network on the rendered clip (hand-held camera, two walking people): right shape up to
+    a 3 % smooth distortion, but a random per-frame scale (+-35 %). Aligned to a noisy D_pp with 20 %
+    outliers it must land in scene units on every frame and agree across frames; with D_pp only on
+    frame 0, temporal chaining through the poses must keep the scale."""
+    from mcfx.engines.temporal import temporal_consistency
+
+    clip = small_synth_clip
+    n = 10
+    rng = np.random.default_rng(0)
+    gt = [clip.depth[i].astype(np.float64) for i in range(n)]
+    static = [clip.person_ids[i] == 0 for i in range(n)]
+    cams = list(clip.cameras[:n])
+    h, w = gt[0].shape
+    v, u = np.mgrid[0:h, 0:w]
+    offsets = rng.uniform(-0.3, 0.3, n)
+    logs = [np.log(gt[i]) + offsets[i] + 0.03 * np.sin(u / 37.0 + i) * np.cos(v / 23.0) for i in range(n)]
+    anchors, dpps = [], []
+    for i in range(n):
+        dpp = gt[i] * np.exp(rng.normal(0, 0.01, gt[i].shape))
+        conf = np.full(gt[i].shape, 0.9)
+        bad = rng.random(gt[i].shape) < 0.2
+        dpp[bad] *= rng.uniform(0.5, 2.0, bad.sum())
+        conf[bad] = 0.15
+        dpp[~static[i]] = 0.0
+        conf[~static[i]] = 0.0
+        anchors.append(align_to_parallax(logs[i], dpp, conf, ~static[i]))
+        dpps.append(dpp)
+
+    raw = [np.exp(lg) for lg in logs]
+    aligned = [np.exp(lg + a.log_scale) for lg, a in zip(logs, anchors)]
+    scale_error = max(abs(np.median(np.log(d[s]) - np.log(g[s]))) for d, g, s in zip(aligned, gt, static))
+    assert scale_error < 0.01  # every frame in scene units to 1 %
+    tc_raw = temporal_consistency(raw, cams, static)
+    tc_aligned = temporal_consistency(aligned, cams, static)
+    tc_gt = temporal_consistency(gt, cams, static)
+    assert tc_raw > 0.05 and tc_aligned < 0.02 and tc_aligned < tc_raw / 4
+    assert tc_gt < 0.01  # the figure itself is sound on exact depth
+
+    # fallback: only frame 0 has D_pp; the rest chain through the poses
+    chained = align_sequence(logs, static, [anchors[0]] + [None] * (n - 1), cameras=cams)
+    assert all(a.method == "temporal-reprojected" for a in chained[1:])
+    depth_chained = [np.exp(lg + a.log_scale) for lg, a in zip(logs, chained)]
+    drift = max(abs(np.median(np.log(d[s]) - np.log(g[s]))) for d, g, s in zip(depth_chained, gt, static))
+    assert drift < 0.005  # scale held within 0.5 % over 10 frames without any D_pp (measured 8e-4)
+    pixelwise = align_sequence(logs, static, [anchors[0]] + [None] * (n - 1))
+    drift_pixelwise = max(abs(np.median(lg[s] + a.log_scale - np.log(g[s])))
+                          for lg, a, g, s in zip(logs, pixelwise, gt, static))
+    assert drift_pixelwise > 2 * drift  # without poses the hand-held motion makes the chain drift (2.5 %)
