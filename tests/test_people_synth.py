@@ -54,3 +54,36 @@ def test_ground_truth_joints_render_on_people(small_synth_clip):
                 total += 1
                 hits += labels[v, u] == JOINT_LABELS[k]
     assert total >= 10 and hits / total > 0.8
+
+
+@pytest.mark.slow
+def test_motion_source_on_the_parallax_stage_output(small_synth_clip, tmp_path):
+    """End to end with the real parallax stage (true cameras): the fused C_ep it writes drives the motion source."""
+    from mcfx import parallax
+    from mcfx.people.stage import run_workspace_stage
+    from mcfx.workspace import Workspace, atomic_write_json
+
+    clip = small_synth_clip
+    video = clip.write_video(tmp_path / "clip.mp4")
+    ws = Workspace.open(video, tmp_path / "clip.mcfx")
+    h, w = clip.frames.shape[1:3]
+    atomic_write_json(ws.path / "cameras.json", {"width": w, "height": h, "fps": clip.fps, "frames": [
+        {"index": i, "K": clip.K.tolist(), "world_to_cam": T.tolist(), "registered": True}
+        for i, T in enumerate(clip.world_to_cam)]})
+    n = clip.n_frames
+    centres = [c.center for c in clip.cameras]
+    atomic_write_json(ws.path / "pairs.json", [
+        {"ref": r, "src": r + o, "baseline": float(np.linalg.norm(centres[r] - centres[r + o])), "overlap": 0.9}
+        for r in range(n) for o in (4, -4, 8) if 0 <= r + o < n])
+    stage = ws.stage("pairs", {})
+    stage.begin()
+    stage.finish()
+    parallax.run_workspace_stage(ws)
+    summary = run_workspace_stage(ws, sources=("motion",), params=CombineParams(dilate_px=0))
+    assert summary["sources"] == ["motion"]
+    masks = np.stack([ws.load_people_mask(i) for i in range(n)])
+    people = clip.person_ids > 0
+    ious = [(m & g).sum() / max(1, (m | g).sum()) for m, g in zip(masks, people)]
+    assert np.mean(ious) > 0.25
+    near = np.stack([dilate(p, 4) for p in people])
+    assert np.count_nonzero(masks & near) / max(1, np.count_nonzero(masks)) > 0.7

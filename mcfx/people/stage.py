@@ -25,6 +25,10 @@ from mcfx.people.keypoints import JOINT_LABELS, JOINT_NAMES, N_JOINTS, SKELETON,
 from mcfx.progress import Progress
 
 SOURCES = ("learned", "selfie", "motion")
+# The parallax stage's C_ep is a mean over several source frames, which dilutes a violation seen in only some
+# of them; on its maps a higher threshold finds the moving people (synthetic workspace with true cameras:
+# motion-only IoU 0.03 at 0.5, 0.36 at 0.8; single-pair maps are best at the default 0.5).
+FUSED_C_EP_THRESHOLD = 0.8
 KEYPOINTS_FORMAT = "mcfx-keypoints-1"
 
 
@@ -90,7 +94,8 @@ def draw_preview(rgb: np.ndarray, mask: np.ndarray, people) -> np.ndarray:
     return out
 
 
-def build_sources(names: Sequence[str], mattes: str | Path | None, progress: Progress) -> list:
+def build_sources(names: Sequence[str], mattes: str | Path | None, progress: Progress,
+                  motion_threshold: float = FUSED_C_EP_THRESHOLD) -> list:
     """Source objects for the requested names; a missing mediapipe is reported and skipped, not fatal
     when another source (mattes or motion) is left."""
     from mcfx.people.learned import INSTALL_HINT, MediapipeSource, SelfieSource, learned_available
@@ -115,7 +120,7 @@ def build_sources(names: Sequence[str], mattes: str | Path | None, progress: Pro
         if "selfie" in names:
             sources.append(SelfieSource())
     if "motion" in names:
-        sources.append(MotionSource())
+        sources.append(MotionSource(threshold=motion_threshold))
     return sources
 
 
