@@ -56,6 +56,10 @@ class ParallaxParams:
     fusion_agreement: float = 0.05
     # Flow backend used when none is passed explicitly (a `mcfx.flow.PRESETS` name).
     flow_preset: str = "medium"
+    # Over a whole clip: a source whose pair leaves less than this fraction of pixels valid (typically a
+    # far keyframe under fast motion, where DIS fails) is replaced by the frame halfway to it when that
+    # one does better. 0 disables it.
+    min_pair_coverage: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -349,6 +353,10 @@ def frame_parallax(
     return combine_pairs(pairs, [s.index for s in sources], mask, params)
 
 
+def _valid_fraction(pair: PairParallax, params: ParallaxParams) -> float:
+    return float(((pair.confidence >= params.min_confidence) & (pair.depth > 0)).mean())
+
+
 def clip_parallax(
     frames: Sequence[np.ndarray],
     cameras: Sequence[Camera | None],
@@ -361,7 +369,9 @@ def clip_parallax(
     """Iterate (frame index, ParallaxDepth) for every frame in `sources_of` that has a camera.
 
     frames: indexable (N, H, W, 3) uint8; cameras: per frame (None = unregistered); sources_of: ref index
-    -> source indices (e.g. built from pairs.json); human_masks: per frame or None.
+    -> source indices (e.g. built from pairs.json); human_masks: per frame or None. A source that leaves
+    less than `params.min_pair_coverage` of the pixels valid is swapped for the frame halfway to it when
+    that does better; `ParallaxDepth.sources` lists the frames actually used.
     """
     progress = progress or Progress(quiet=True)
     backend = backend or DISFlow(params.flow_preset)
@@ -389,11 +399,21 @@ def clip_parallax(
             for s in srcs:
                 if np.asarray(frames[s]).shape[:2] != np.asarray(frames[r]).shape[:2]:
                     raise ValueError(f"frame {s} differs in size from frame {r}")
-            pairs = [pair_parallax(cameras[r], cameras[s], flow(r, s, r), flow(s, r, r), params) for s in srcs]
+            pairs, used = [], []
+            for s in srcs:
+                pair, s_used = pair_parallax(cameras[r], cameras[s], flow(r, s, r), flow(s, r, r), params), s
+                half = r + (s - r) // 2
+                if (_valid_fraction(pair, params) < params.min_pair_coverage and abs(s - r) >= 2
+                        and cameras[half] is not None and half not in srcs and half not in used):
+                    alt = pair_parallax(cameras[r], cameras[half], flow(r, half, r), flow(half, r, r), params)
+                    if _valid_fraction(alt, params) > _valid_fraction(pair, params):
+                        pair, s_used = alt, half
+                pairs.append(pair)
+                used.append(s_used)
             mask = None if human_masks is None or human_masks[r] is None else np.asarray(human_masks[r]) > 0
             for key in [k for k in cache if max(k) <= r]:
                 del cache[key]
-            yield r, combine_pairs(pairs, srcs, mask, params)
+            yield r, combine_pairs(pairs, used, mask, params)
             tick.advance()
 
 

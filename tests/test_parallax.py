@@ -486,3 +486,29 @@ def test_parallax_command_on_a_clip_without_solved_cameras(small_synth_clip, tmp
     result = CliRunner().invoke(main, ["parallax", str(video), "-o", str(ws_path), "-q"])
     assert result.exit_code == 3 and "the camera is static" in result.output
     assert not (ws_path / "parallax").exists()
+
+
+def test_clip_parallax_swaps_a_failing_far_source_for_the_halfway_frame(small_synth_clip):
+    from dataclasses import replace
+
+    from mcfx.parallax import clip_parallax
+
+    clip = small_synth_clip
+    far = clip.frames[20]
+
+    class FailsOnFrame20:
+        """DIS, except that any flow involving frame 20 is noise (as DIS on a too-distant keyframe)."""
+
+        inner = DISFlow("fast")
+
+        def flow(self, a, b):
+            if a is far or b is far or np.array_equal(a, far) or np.array_equal(b, far):
+                return np.random.default_rng(0).normal(0, 20, a.shape[:2] + (2,)).astype(np.float32)
+            return self.inner.flow(a, b)
+
+    sources_of = {10: [20, 7]}
+    res = dict(clip_parallax(clip.frames, clip.cameras, sources_of, None, FailsOnFrame20()))[10]
+    assert res.sources == (15, 7)
+    off = dict(clip_parallax(clip.frames, clip.cameras, sources_of, None, FailsOnFrame20(),
+                             replace(ParallaxParams(), min_pair_coverage=0.0)))[10]
+    assert off.sources == (20, 7) and off.coverage < res.coverage
