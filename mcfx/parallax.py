@@ -10,7 +10,8 @@ For a reference frame and one or more source frames with known cameras:
    C_pa = 1 - ((min(beta_bar, beta) - beta_bar) / beta_bar)^2, beta = ray angle, beta_bar = 1 degree;
 4. pixels near depth discontinuities and occlusions are down-weighted (DIS smooths flow across occlusion
    boundaries and leaves halos of wrong depth; see `edge_confidence`, `occlusion_confidence`);
-5. several source frames are fused per pixel by a confidence-weighted median in log depth;
+5. several source frames are fused per pixel by a confidence-weighted median in log depth (over a clip, a
+   source whose pair mostly fails is swapped for the frame halfway to it, see `clip_parallax`);
 6. pixels with C < 0.25 and human pixels are invalid (depth 0).
 
 All depth is in the scene units of the cameras, so it is consistent across frames.
