@@ -12,7 +12,7 @@ from typing import Callable, Protocol, Sequence
 
 import numpy as np
 
-from mcfx.people.keypoints import N_JOINTS
+from mcfx.people.keypoints import N_JOINTS, render_label_map
 
 
 @dataclass(frozen=True)
@@ -108,8 +108,6 @@ class PeopleResult:
 
     def keypoint_image(self, i: int, radius: float | None = None, min_conf: float = 0.5) -> np.ndarray:
         """The official keypoint label map of frame i, (H, W) int32 0..17 (see `keypoints.render_label_map`)."""
-        from mcfx.people.keypoints import render_label_map
-
         h, w = self.masks.shape[1:]
         r = default_keypoint_radius(w) if radius is None else radius
         joints = [p.joints for p in self.people[i] if p.has_joints]
