@@ -16,7 +16,8 @@ def _moving_disk_clip(n=10, h=96, w=128, speed=4.0, radius=18):
     """A textured disk sliding right over a static textured background; returns frames and true masks."""
     rng = np.random.default_rng(1)
     bg = (rng.uniform(0, 255, (h // 4, w // 4, 3))).astype(np.uint8).repeat(4, 0).repeat(4, 1)
-    tex = (rng.uniform(0, 255, (h // 3 + 1, (w + int(n * speed)) // 3 + 1, 3))).astype(np.uint8).repeat(3, 0).repeat(3, 1)
+    tex = rng.uniform(0, 255, (h // 3 + 1, (w + int(n * speed)) // 3 + 1, 3)).astype(np.uint8)
+    tex = tex.repeat(3, 0).repeat(3, 1)
     v, u = np.mgrid[0:h, 0:w]
     frames, masks = [], []
     for t in range(n):

@@ -118,9 +118,10 @@ def combine(results: Sequence[SourceResult], frames: Sequence[np.ndarray], param
                 for p in tracked[t]:
                     covered |= p.mask
                 covered = dilate(covered, 4)
-                extra.append([p for r in motion for p in r.people[t]
-                              if np.count_nonzero(p.mask & covered) <= params.motion_max_overlap * np.count_nonzero(p.mask)
-                              and (not learned or _aspect(p.mask) >= params.motion_min_aspect)])
+                extra.append([
+                    p for r in motion for p in r.people[t]
+                    if np.count_nonzero(p.mask & covered) <= params.motion_max_overlap * np.count_nonzero(p.mask)
+                    and (not learned or _aspect(p.mask) >= params.motion_min_aspect)])
             motion_params = replace(params.tracking, min_track_len=params.motion_min_track,
                                     min_coverage=params.motion_min_coverage)
             moving = fill_gaps(assign_tracks(extra, motion_params), flow, motion_params)

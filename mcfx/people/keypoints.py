@@ -107,7 +107,8 @@ def from_blazepose(landmarks: np.ndarray, visibility: np.ndarray) -> tuple[np.nd
     return with_neck(joints, conf)
 
 
-def from_named(names: list[str] | tuple[str, ...], points: np.ndarray, visible: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def from_named(names: list[str] | tuple[str, ...], points: np.ndarray,
+               visible: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Our 18 joints from any named joint set (e.g. a synthetic clip's ground truth).
 
     names: J names (matched to JOINT_NAMES, case-insensitive, '-' or ' ' read as '_'); points: (J, 2);

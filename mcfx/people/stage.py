@@ -137,7 +137,8 @@ def save_source_result(path: Path, result: SourceResult) -> None:
         path,
         n_frames=np.int64(len(result.people)), size=np.array([result.height, result.width], np.int64),
         frame=np.array([t for t, _ in flat], np.int64),
-        masks=np.stack([np.packbits(p.mask.ravel()) for _, p in flat]) if flat else np.zeros((0, (hw + 7) // 8), np.uint8),
+        masks=(np.stack([np.packbits(p.mask.ravel()) for _, p in flat]) if flat
+               else np.zeros((0, (hw + 7) // 8), np.uint8)),
         joints=np.stack([p.joints for _, p in flat]) if flat else np.zeros((0, N_JOINTS, 2), np.float32),
         joint_conf=np.stack([p.joint_conf for _, p in flat]) if flat else np.zeros((0, N_JOINTS), np.float32),
         score=np.array([p.score for _, p in flat], np.float32),
