@@ -23,10 +23,13 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import shutil
+import sys
 import tempfile
 import time
-from dataclasses import asdict, dataclass, field, replace
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import cv2
@@ -345,6 +348,22 @@ class _Scratch:
         self._matched: dict[int, set[tuple[int, int]]] = {}
         self._matches: dict[tuple[int, int, int], np.ndarray] = {}
 
+    @contextmanager
+    def quiet(self):
+        """COLMAP logs every step through glog on fd 2 and resets the log level inside its calls, so
+        send fd 2 to a log file in the scratch folder for the duration of a call."""
+        sys.stderr.flush()
+        saved = os.dup(2)
+        try:
+            with open(self.root / "colmap.log", "ab") as f:
+                os.dup2(f.fileno(), 2)
+                try:
+                    yield
+                finally:
+                    os.dup2(saved, 2)
+        finally:
+            os.close(saved)
+
     def device(self):
         return self.pycolmap.Device.cpu
 
@@ -372,9 +391,10 @@ class _Scratch:
                 reader.existing_camera_id = db.read_all_cameras()[0].camera_id
             finally:
                 db.close()
-        pc.extract_features(path, self.images, image_names=[_name(i) for i in missing],
-                            camera_mode=pc.CameraMode.SINGLE, reader_options=reader,
-                            extraction_options=ext, device=self.device())
+        with self.quiet():
+            pc.extract_features(path, self.images, image_names=[_name(i) for i in missing],
+                                camera_mode=pc.CameraMode.SINGLE, reader_options=reader,
+                                extraction_options=ext, device=self.device())
         db = pc.Database.open(path)
         try:
             ids = {im.name: im.image_id for im in db.read_all_images()}  # ids differ between databases
@@ -406,7 +426,8 @@ class _Scratch:
         mo.use_gpu = False
         po = pc.ImportedPairingOptions()
         po.match_list_path = pair_file
-        pc.match_image_pairs(path, matching_options=mo, pairing_options=po, device=self.device())
+        with self.quiet():
+            pc.match_image_pairs(path, matching_options=mo, pairing_options=po, device=self.device())
         self._matched[feat].update(todo)
 
     def verified(self, feat: tuple[int, bool], a: int, b: int) -> np.ndarray:
@@ -551,7 +572,8 @@ def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, opt
     out = scratch.root / f"sparse_{attempt.name}"
     out.mkdir(exist_ok=True)
     pycolmap.set_random_seed(options.seed)
-    models = pycolmap.incremental_mapping(scratch.db(oc), scratch.images, out, options=opts)
+    with scratch.quiet():
+        models = pycolmap.incremental_mapping(scratch.db(oc), scratch.images, out, options=opts)
 
     def report(**kw) -> AttemptReport:
         base = dict(name=attempt.name, n_keyframes=len(keys), n_models=len(models), n_registered=0,
@@ -577,7 +599,8 @@ def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, opt
     ba.refine_principal_point = False
     ba.print_summary = False
     ba.ceres.solver_options.num_threads = options.num_threads
-    pycolmap.bundle_adjustment(rec, ba)
+    with scratch.quiet():
+        pycolmap.bundle_adjustment(rec, ba)
     cam = rec.cameras[cam.camera_id]
     f = float(cam.params[0])
     # COLMAP pixel centres sit at +0.5; ours at integer coordinates.
@@ -836,7 +859,8 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
                 if accepted:
                     break
         reports = tuple(r.report for r in results)
-        if accepted is None:
+        # A homography explaining the wide-gap matches means rotation only, whatever the mapper made of it.
+        if accepted is None or parallax.homography_residual_px < options.rotation_residual_px:
             raise _failure(results, parallax, options, n)
         a, b, frel, prel = accepted
         best = max((a, b), key=lambda r: (r.report.n_registered, -r.report.mean_reprojection_error_px))
@@ -864,36 +888,44 @@ def _median_motion(scratch: _Scratch, oc: tuple[int, bool], a: int, b: int) -> f
 
 
 def _failure(results: list[_Result], parallax: ParallaxCheck, options: SolveOptions, n: int) -> McfxError:
-    """The honest error for a clip without a trusted solve, with the numbers that led to it."""
+    """The honest error for a clip without a trusted solve, with the numbers that led to it.
+
+    Low parallax (NoParallaxError) when the evidence says so: a plausible solve with too small a
+    triangulation angle, a homography that explains the matches (pure rotation), or solves that register
+    frames only with nonsense intrinsics (the classic symptom of too little translation). Otherwise an
+    SfM failure (McfxError) naming the frames that did not register."""
     reports = [r.report for r in results]
     best = max(results, key=lambda r: (r.report.passed, r.report.n_registered))
-    # angles of solves with plausible intrinsics only (a nonsense k1 or focal makes any angle meaningless)
-    plausible = [r for r in reports if not any(f.startswith(("|k1|", "focal")) for f in r.failed)]
-    angles = [r.median_tri_angle_deg for r in plausible if np.isfinite(r.median_tri_angle_deg)]
-    angle = max(angles) if angles else 0.0
     summary = "; ".join(f"{r.name}: {r.n_registered}/{n} frames, {r.n_models} model(s)"
                         + (f", {', '.join(r.failed)}" if r.failed else ", passed") for r in reports)
-    low_angle = angle < options.min_tri_angle_deg
-    rotation = parallax.homography_residual_px < options.rotation_residual_px
-    if low_angle or rotation:
-        err = NoParallaxError(
-            f"the camera mostly rotates (pans) and translates too little for depth from parallax: "
-            f"best median triangulation angle {angle:.1f} deg (need >= {options.min_tri_angle_deg:g}), "
-            f"homography residual {parallax.homography_residual_px:.2f} px over {max(parallax.gaps)} frames "
-            f"[{summary}]",
+    bad_intrinsics = [r for r in reports if any(f.startswith(("|k1|", "focal")) for f in r.failed)]
+    plausible = [r for r in reports if r.n_registered > 0 and r not in bad_intrinsics]
+    angle = max((r.median_tri_angle_deg for r in plausible), default=float("nan"))
+    evidence = []
+    if plausible and angle < options.min_tri_angle_deg:
+        evidence.append(f"median triangulation angle {angle:.1f} deg (need >= {options.min_tri_angle_deg:g})")
+    if parallax.homography_residual_px < options.rotation_residual_px:
+        evidence.append(f"one homography explains the matches across {max(parallax.gaps)} frames to "
+                        f"{parallax.homography_residual_px:.2f} px (a rotating camera)")
+    if bad_intrinsics and not plausible:
+        evidence.append("the solves that register frames need implausible lens parameters ("
+                        + ", ".join(f"|k1| {abs(r.k1):.2f}, focal {r.focal:.0f} px" for r in bad_intrinsics) + ")")
+    if evidence:
+        err: McfxError = NoParallaxError(
+            "the camera translates too little for a trustworthy solve and depth from parallax: "
+            + "; ".join(evidence) + f" [{summary}]",
             "depth from parallax needs a camera that moves sideways through the scene, not one that only pans")
     else:
         missing = sorted(set(range(n)) - set(best.poses))
         passed = [r for r in reports if r.passed]
-        if len(passed) >= 2 or (passed and best.report.passed and not missing):
+        if passed:
             why = "attempts with different settings disagree (focal " + \
                   ", ".join(f"{r.focal:.0f}" for r in passed) + " px), so no single solve can be trusted"
         else:
-            why = "likely too little texture or camera translation, strong motion blur, or moving objects " \
-                  "dominating the view"
+            why = "likely too little texture, strong motion blur, a cut, or moving objects dominating the view"
         err = McfxError(
-            f"camera solve failed: frames {format_frame_ranges(missing) or 'none'} did not register in the best attempt "
-            f"({best.report.name}); {why} [{summary}]",
+            f"camera solve failed: frames {format_frame_ranges(missing) or 'none'} did not register in the best "
+            f"attempt ({best.report.name}); {why} [{summary}]",
             "try a steadier clip with more sideways camera motion, or pass person masks")
     err.attempts = tuple(reports)
     err.parallax = parallax

@@ -162,6 +162,34 @@ def test_real_clip_lucia_subset():
 
 def test_pure_rotation_gives_no_parallax():
     clip = cached_clip(dataclasses.replace(SMALL_SYNTH_CONFIG, camera_motion="rotation"))
-    with pytest.raises(NoParallaxError, match="rotates") as info:
+    with pytest.raises(NoParallaxError, match="translates too little.*rotating camera") as info:
         solve_cameras(clip.frames, clip.person_ids > 0, fps=clip.fps)
     assert len(info.value.attempts) == len(SolveOptions().attempts)  # it tried, then refused honestly
+
+
+# ---------------------------------------------------------------- command line
+
+def test_cli_static_clip_one_line_error_and_consistent_workspace(tmp_path):
+    from click.testing import CliRunner
+
+    from mcfx.cli import main
+
+    clip = cached_clip(dataclasses.replace(SMALL_SYNTH_CONFIG, camera_motion="static"))
+    video = clip.write_video(tmp_path / "static.mp4")
+    ws = tmp_path / "ws"
+    result = CliRunner().invoke(main, ["cameras", str(video), "-o", str(ws), "-q"])
+    assert result.exit_code == NoParallaxError.exit_code
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: the camera does not move"), lines
+    assert not (ws / "cameras.json").exists() and not (ws / "pairs.json").exists()
+    manifest = json.loads((ws / "manifest.json").read_text())
+    assert manifest["stages"]["cameras"]["complete"] is False
+
+
+def test_cli_missing_file(tmp_path):
+    from click.testing import CliRunner
+
+    from mcfx.cli import main
+
+    result = CliRunner().invoke(main, ["cameras", str(tmp_path / "nope.mp4"), "-q"])
+    assert result.exit_code != 0 and result.stderr.startswith("error:")
