@@ -285,3 +285,15 @@ def test_object_behind_the_camera_leaves_the_frame_unchanged(small_synth_clip, r
                                default_light(camera_up(cam), cam), InsertParams())
     np.testing.assert_array_equal(out, clip.frames[0])
     assert cov.sum() == 0
+
+
+def test_ground_support_separates_a_floor_from_clutter():
+    rng = np.random.default_rng(0)
+    floor = np.c_[rng.uniform(-5, 5, 3000), np.full(3000, 1.0), rng.uniform(2, 12, 3000)]  # y = 1, OpenCV y down
+    clutter = rng.uniform([-5, -3, 2], [5, 1, 12], (3000, 3))
+    up = np.array([0.0, -1.0, 0.0])
+    good = fit_ground_plane(np.concatenate([floor, clutter[:500]]), up)
+    assert good is not None and good.support > 0.5
+    assert abs(good.normal @ up) > 0.999 and abs(good.offset + 1.0) < 1e-3
+    bad = fit_ground_plane(np.concatenate([floor[:150], clutter]), up)
+    assert bad is None or bad.support < 0.2

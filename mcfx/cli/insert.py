@@ -33,6 +33,9 @@ def parse_rotation(text: str) -> tuple[float, float, float]:
     return tuple(vals + [0.0] * (3 - len(vals)))
 
 
+MIN_GROUND_SUPPORT = 0.2  # synthetic rooms: ~0.46 of the lower-frame points lie on the floor
+
+
 def sparse_points(ws) -> np.ndarray:
     """The camera solve's sparse 3-D points (M, 3) from sparse.npz, or none."""
     path = ws.path / "sparse.npz"
@@ -105,9 +108,19 @@ def insert_command(clip, mesh_path, output, workspace, fps, at, anchor, scale, s
     up_hint = np.mean([camera_up(c) for c in cams], axis=0)
     ground = fit_ground_plane(np.concatenate([ground_points_from_depth(depths, cams, masks), sparse_points(ws)]),
                               up_hint)
+    if ground is not None and ground.support < MIN_GROUND_SUPPORT:
+        progress.message(f"insert: no reliable ground plane (the best plane explains {ground.support:.0%} of the "
+                         f"depth and sparse points); no ground anchoring, the camera's up is used")
+        ground_fit, ground = ground, None
+    else:
+        ground_fit = ground
+    if mode == "ground" and ground is None and anchor is None:
+        mode = "depth"  # the default placement falls back to the pixel's depth
     if mode == "ground":
         if ground is None:
-            raise McfxError("no ground plane found in the depth maps", "anchor on a pixel's depth with --at F:X,Y --anchor depth")
+            found = "" if ground_fit is None else f" (the best plane explains only {ground_fit.support:.0%} of the points)"
+            raise McfxError(f"no reliable ground plane in the depth maps{found}",
+                            "anchor on a pixel's depth with --at F:X,Y --anchor depth")
         point = anchor_on_plane(cam, xw, yw, ground)
     else:
         point = anchor_from_depth(depths[frame_i], cam, xw, yw)
@@ -130,6 +143,6 @@ def insert_command(clip, mesh_path, output, workspace, fps, at, anchor, scale, s
         renderer.release()
     summary = {"output": str(out), "frames": ws.n_frames, "anchor_world": point.tolist(), "size": size,
                "anchor": mode, "ground_plane": None if ground is None else
-               {"normal": ground.normal.tolist(), "offset": ground.offset}}
+               {"normal": ground.normal.tolist(), "offset": ground.offset, "support": ground.support}}
     emit(summary, as_json, [f"insert: {ws.n_frames} frames -> {out}",
                             f"object of size {size:.3g} (scene units) at {np.round(point, 3).tolist()} ({mode})"])

@@ -77,6 +77,7 @@ class Plane:
 
     normal: np.ndarray
     offset: float
+    support: float = 1.0  # fraction of the fitted points within the inlier tolerance (fit_ground_plane)
 
     def distance(self, points: np.ndarray) -> np.ndarray:
         """Signed height (..., ) of points (..., 3) above the plane."""
@@ -135,7 +136,7 @@ def fit_ground_plane(points: np.ndarray, up_hint: np.ndarray, max_tilt_deg: floa
         n = np.linalg.svd(q - centre, full_matrices=False)[2][2]
         n = n if n @ up > 0 else -n
         d = float(n @ centre)
-    return Plane(n, float(d))
+    return Plane(n, float(d), float((np.abs(pts @ n - d) < tol).mean()))
 
 
 def ground_points_from_depth(depths: Sequence[np.ndarray], cameras: Sequence[Camera],
