@@ -329,11 +329,19 @@ def test_focus_tracks_on_synthetic_clip(small_synth_clip):
     np.testing.assert_allclose(track, true_z, rtol=0.03)
     assert np.ptp(true_z) > 0.02 * np.mean(true_z)  # the camera really moves relative to the point
 
-    # Rack focus: the largest walker's median depth, frame by frame.
+    # Rack focus: the largest walker's median depth over head and torso (upper half of its box), per frame.
     person_track = focus_track(view, FocusSpec(person=True, smooth_seconds=0.0), clip.fps)
     target = np.bincount(clip.person_ids[0].ravel(), minlength=3)[1:].argmax() + 1
-    truth = np.array([np.median(clip.depth[i][clip.person_ids[i] == target]) if (clip.person_ids[i] == target).any()
-                      else np.nan for i in range(n)])
+
+    def upper_median(i):
+        m = clip.person_ids[i] == target
+        if not m.any():
+            return np.nan
+        rows = np.nonzero(m.any(axis=1))[0]
+        m[rows[0] + (rows[-1] - rows[0] + 1) // 2:] = False
+        return float(np.median(clip.depth[i][m]))
+
+    truth = np.array([upper_median(i) for i in range(n)])
     ok = np.isfinite(truth)
     print("rack focus max rel error", np.max(np.abs(person_track[ok] / truth[ok] - 1)), "point", np.max(np.abs(track / true_z - 1)))
     np.testing.assert_allclose(person_track[ok], truth[ok], rtol=0.03)

@@ -314,7 +314,8 @@ def focus_track_person(
     masks: Iterable[np.ndarray | None], depths: Iterable[np.ndarray], pick: str = "largest"
 ) -> np.ndarray:
     """Depth of one tracked person per frame, (N,) with NaN where the person is not visible: the median
-    over the person's mask, around its dominant depth mode (see `dominant_depth`).
+    over the upper half of the person's mask (head and torso), around its dominant depth mode (see
+    `dominant_depth`).
 
     masks: per frame (H, W) bool/uint8 person masks (None = no mask); depths: matching (H, W) maps.
     pick: how the person is chosen in the first frame it appears: "largest" (area) or "nearest"
@@ -349,7 +350,11 @@ def focus_track_person(
                 best = min(comps, key=lambda j: float(np.sum((cents[j] - prev_c) ** 2)))
         sel = labels == best
         prev, prev_c = sel, cents[best]
-        out.append(dominant_depth(depth[sel]))
+        # Focus where a camera operator would: head and torso (upper half of the person's box), not feet.
+        top, height = stats[best, cv2.CC_STAT_TOP], stats[best, cv2.CC_STAT_HEIGHT]
+        upper = sel.copy()
+        upper[top + max(1, height // 2):] = False
+        out.append(dominant_depth(depth[upper] if upper.sum() >= 16 else depth[sel]))
     return np.asarray(out, np.float64)
 
 
