@@ -53,6 +53,9 @@ class ParallaxParams:
     # Pixels next to an occlusion (forward-backward check failed inside the image) carry the same halo, on
     # the side the range test cannot see: C ramps from 0 to 1 over this distance from them. 0 disables it.
     occlusion_radius_px: float = 4.0
+    # Person masks are grown by this many pixels before zeroing D_pp: DIS drags a moving person's flow a few
+    # pixels into the background around them. 0 = use the masks as given.
+    human_dilate_px: int = 3
     # Fusion: candidates within this relative depth of the weighted median count as agreeing.
     fusion_agreement: float = 0.05
     # Flow backend used when none is passed explicitly (a `mcfx.flow.PRESETS` name).
@@ -82,7 +85,7 @@ class PairParallax:
 class ParallaxDepth:
     """One reference frame's D_pp and C, as written to `parallax/%05d.npz`. Arrays (H, W).
 
-    depth: float32, 0 = invalid (C < min_confidence, or a human pixel).
+    depth: float32, 0 = invalid (C < min_confidence, or a human pixel, masks grown by human_dilate_px).
     confidence: float32 in [0, 1], 0 where depth is 0.
     epipolar_confidence: float32 C_ep before any masking (fused over sources): low on things that move.
     depth_unmasked / confidence_unmasked: the same before the human mask (people who stand still keep
@@ -310,9 +313,14 @@ def combine_pairs(
     depth, conf, count = fuse_candidates(depths, confs, params.min_confidence, params.fusion_agreement)
     human = None if human_mask is None else np.asarray(human_mask, bool)
     env = np.ones(depth.shape, bool) if human is None else ~human
-    single = [((p.confidence >= params.min_confidence) & (p.depth > 0) & env).sum() for p in pairs]
+    grown = human
+    if human is not None and params.human_dilate_px > 0:
+        k = 2 * params.human_dilate_px + 1
+        grown = cv2.dilate(human.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))) > 0
+    keep_env = np.ones(depth.shape, bool) if grown is None else ~grown
+    single = [((p.confidence >= params.min_confidence) & (p.depth > 0) & keep_env).sum() for p in pairs]
     coverage_single = float(max(single) / max(1, env.sum()))
-    keep = env & (depth > 0)
+    keep = keep_env & (depth > 0)
     return ParallaxDepth(
         depth=np.where(keep, depth, 0.0).astype(np.float32),
         confidence=np.where(keep, conf, 0.0).astype(np.float32),
