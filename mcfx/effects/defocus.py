@@ -237,7 +237,7 @@ def focus_map_image(
     w = depth.shape[1]
     r_inf, r_cap = params.radius_at_infinity(w), params.radius_cap(w)
     s = signed_coc(depth, focus_depth, r_inf, r_cap) / max(r_cap, 1e-6)
-    sharp = np.clip(1.0 - np.abs(s) * r_cap, 0.0, 1.0)  # 1 within a one-pixel radius of focus
+    sharp = np.clip(1.0 - np.abs(s) * r_cap / 2.0, 0.0, 1.0)  # fades to 0 at a 2 px blur radius
     luma = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
     out = np.stack([np.clip(s, 0, 1), sharp, np.clip(-s, 0, 1)], axis=-1) * 0.75
     out += 0.25 * luma[..., None]
