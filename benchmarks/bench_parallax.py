@@ -141,5 +141,49 @@ def main() -> None:
           f"clip_parallax {t_clip * 1e3:.0f} ms ({t_clip / t_frame:.2f}x, flows of symmetric pairs reused).")
 
 
+def acceptance() -> None:
+    """The numbers of tests/test_parallax.py's synth checks (60-frame clip, refs 12/24/36/48, sources r+5, r-5,
+    r+10), per flow preset, plus the error by confidence bin with person masks applied."""
+    clip = generate_clip(SceneConfig(n_frames=60, width=512, height=288, seed=0, n_people=2, static_people=0))
+    print("\n## Acceptance configuration (tests/test_parallax.py)\n")
+    print("| flow | median err | p90 | p99 | coverage fused | best single | err C>=0.75 / C<0.5 (median) "
+          "| moving-person pixels C<0.25 |")
+    print("|---|---|---|---|---|---|---|---|")
+    bins = {}
+    for preset in ("medium", "fine"):
+        params = replace(ParallaxParams(), flow_preset=preset)
+        be = DISFlow(preset)
+        errs, confs, people, cov, single, masked_e, masked_c = [], [], [], [], [], [], []
+        for r in (12, 24, 36, 48):
+            srcs = [r + 5, r - 5, r + 10]
+            pairs = [pair_parallax(clip.cameras[r], clip.cameras[s], be.flow(clip.frames[r], clip.frames[s]),
+                                   be.flow(clip.frames[s], clip.frames[r]), params) for s in srcs]
+            st = clip.person_ids[r] == 0
+            res = combine_pairs(pairs, srcs, None, params)
+            ok = (res.depth > 0) & st
+            errs.append(np.abs(res.depth[ok] / clip.depth[r][ok] - 1))
+            confs.append(res.confidence[ok])
+            people.append(res.confidence_unmasked[~st])
+            cov.append(ok[st].mean())
+            single.append(max(((p.confidence >= params.min_confidence) & (p.depth > 0))[st].mean() for p in pairs))
+            masked = combine_pairs(pairs, srcs, ~st, params)
+            okm = masked.depth > 0
+            masked_e.append(np.abs(masked.depth[okm] / clip.depth[r][okm] - 1))
+            masked_c.append(masked.confidence[okm])
+        e, c, pc = np.concatenate(errs), np.concatenate(confs), np.concatenate(people)
+        print(f"| {preset} | {np.median(e):.2%} | {np.percentile(e, 90):.2%} | {np.percentile(e, 99):.1%} | "
+              f"{np.mean(cov):.1%} | {np.mean(single):.1%} | {np.median(e[c >= 0.75]):.2%} / "
+              f"{np.median(e[c < 0.5]):.2%} | {(pc < 0.25).mean():.1%} |")
+        bins[preset] = (np.concatenate(masked_e), np.concatenate(masked_c))
+    e, c = bins["medium"]
+    print("\nError by confidence (medium, person masks applied):\n")
+    print("| C | share of valid | median err | p90 |")
+    print("|---|---|---|---|")
+    for lo, hi in ((0.25, 0.5), (0.5, 0.75), (0.75, 0.9), (0.9, 1.01)):
+        m = (c >= lo) & (c < hi)
+        print(f"| {lo:.2f}-{min(hi, 1.0):.2f} | {m.mean():.1%} | {np.median(e[m]):.2%} | {np.percentile(e[m], 90):.2%} |")
+
+
 if __name__ == "__main__":
     main()
+    acceptance()
