@@ -36,14 +36,16 @@ def clip_inverse_depth_range(depths: list[np.ndarray], low: float = 0.5, high: f
 
 
 def upsample_depth(depth: np.ndarray, guide_rgb: np.ndarray, size: tuple[int, int] | None = None,
-                   sigma_color: float = 10.0, radius: int = 2) -> np.ndarray:
+                   sigma_color: float = 10.0, radius: int = 2, flat_log_range: float = 0.01) -> np.ndarray:
     """Depth (h, w) upsampled to `size` = (W, H) (default: the guide's size), edges snapped to the guide.
 
     Joint bilateral upsampling (Kopf et al. 2007) in log depth: each output pixel averages the nearby
     working-resolution depths, weighted by distance and by how similar the full-resolution pixel's colour
     is to each low-resolution sample's colour, so depth edges follow image edges instead of the
-    working-resolution pixel grid. `radius`: taps per side in low-resolution pixels; `sigma_color`: in
-    8-bit colour units. Returns float32 > 0.
+    working-resolution pixel grid. Where the low-resolution neighbourhood is flat (log-depth range below
+    `flat_log_range`) the result equals bilinear interpolation, so only pixels near depth edges pay for
+    the filter. `radius`: taps per side in low-resolution pixels; `sigma_color`: in 8-bit colour units.
+    Returns float32 > 0.
     """
     if size is None:
         size = (guide_rgb.shape[1], guide_rgb.shape[0])
@@ -51,29 +53,35 @@ def upsample_depth(depth: np.ndarray, guide_rgb: np.ndarray, size: tuple[int, in
     if tuple(size) == (w, h):
         return depth.astype(np.float32)
     big_w, big_h = size
-    guide = guide_rgb if guide_rgb.shape[:2] == (big_h, big_w) else cv2.resize(guide_rgb, size)
-    guide = guide.astype(np.float32)
-    low_guide = cv2.resize(guide, (w, h), interpolation=cv2.INTER_AREA)
     log_depth = np.log(np.maximum(depth, 1e-9)).astype(np.float32)
-    # output pixel centres in low-resolution pixel coordinates
-    x = ((np.arange(big_w) + 0.5) * w / big_w - 0.5).astype(np.float32)
-    y = ((np.arange(big_h) + 0.5) * h / big_h - 0.5).astype(np.float32)
-    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
-    inv_two_sc2 = 1.0 / (2.0 * sigma_color**2)
-    acc = np.zeros((big_h, big_w), np.float32)
-    wsum = np.zeros((big_h, big_w), np.float32)
-    for dy in range(1 - radius, radius + 1):
-        yi = np.clip(y0 + dy, 0, h - 1)
-        wy = np.exp(-((y - yi) ** 2) / 2.0).astype(np.float32)  # spatial sigma = 1 low-res pixel
-        for dx in range(1 - radius, radius + 1):
-            xi = np.clip(x0 + dx, 0, w - 1)
-            wx = np.exp(-((x - xi) ** 2) / 2.0).astype(np.float32)
-            diff = guide - low_guide[yi[:, None], xi[None, :]]
-            weight = (wy[:, None] * wx[None, :]) * np.exp(-np.einsum("ijc,ijc->ij", diff, diff) * inv_two_sc2)
-            acc += weight * log_depth[yi[:, None], xi[None, :]]
-            wsum += weight
-    fallback = cv2.resize(log_depth, size, interpolation=cv2.INTER_LINEAR)
-    out = np.where(wsum > 1e-6, acc / np.maximum(wsum, 1e-12), fallback)
+    out = cv2.resize(log_depth, size, interpolation=cv2.INTER_LINEAR)
+    kernel = np.ones((2 * radius, 2 * radius), np.uint8)
+    spread = cv2.dilate(log_depth, kernel) - cv2.erode(log_depth, kernel)
+    near_edge = cv2.resize((spread > flat_log_range).astype(np.uint8), size, interpolation=cv2.INTER_NEAREST)
+    rows, cols = np.nonzero(near_edge)
+    if len(rows):
+        guide = guide_rgb if guide_rgb.shape[:2] == (big_h, big_w) else cv2.resize(guide_rgb, size)
+        pix = guide[rows, cols].astype(np.float32)
+        low_guide = cv2.resize(guide, (w, h), interpolation=cv2.INTER_AREA).astype(np.float32)
+        # output pixel centres in low-resolution pixel coordinates
+        x = ((cols + 0.5) * w / big_w - 0.5).astype(np.float32)
+        y = ((rows + 0.5) * h / big_h - 0.5).astype(np.float32)
+        x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+        inv_two_sc2 = 1.0 / (2.0 * sigma_color**2)
+        acc = np.zeros(len(rows), np.float32)
+        wsum = np.zeros(len(rows), np.float32)
+        for dy in range(1 - radius, radius + 1):
+            yi = np.clip(y0 + dy, 0, h - 1)
+            for dx in range(1 - radius, radius + 1):
+                xi = np.clip(x0 + dx, 0, w - 1)
+                diff = pix - low_guide[yi, xi]
+                # spatial sigma = 1 low-resolution pixel
+                weight = np.exp(-0.5 * ((x - xi) ** 2 + (y - yi) ** 2)
+                                - np.einsum("ij,ij->i", diff, diff) * inv_two_sc2)
+                acc += weight * log_depth[yi, xi]
+                wsum += weight
+        good = wsum > 1e-6
+        out[rows[good], cols[good]] = acc[good] / wsum[good]
     return np.exp(out).astype(np.float32)
 
 
