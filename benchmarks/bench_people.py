@@ -25,7 +25,7 @@ from mcfx.flow import DISFlow
 from mcfx.people.base import PeopleContext
 from mcfx.people.combine import CombineParams, combine
 from mcfx.people.learned import MediapipeSource, SelfieSource, learned_available
-from mcfx.people.motion import MotionSource, epipolar_confidence_from_flow, fit_fundamental, homography_confidence
+from mcfx.people.motion import MotionSource, epipolar_confidence_from_flow, flow_confidence_maps
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 DAVIS = ("hike", "lucia", "parkour", "dance-twirl", "breakdance")
@@ -56,15 +56,15 @@ def load_davis(seq: str, max_frames: int | None):
 
 
 def c_ep_maps(frames, F_of=None):
-    """Per-frame C_ep from DIS flow to the frame GAP ahead (behind at the end). F_of(a, b) -> F or None."""
+    """Per-frame C_ep from DIS flow to the frame GAP ahead (behind at the end), under the true F_of(a, b);
+    without cameras, the library's no-camera path (`flow_confidence_maps`: fitted F or homography)."""
+    if F_of is None:
+        return flow_confidence_maps(frames, DISFlow("medium"), gap=GAP)
     backend = DISFlow("medium")
     maps = []
     for t in range(len(frames)):
         s = t + GAP if t + GAP < len(frames) else t - GAP
-        flow = backend.flow(frames[t], frames[s])
-        F = F_of(t, s) if F_of is not None else fit_fundamental(flow)
-        c = epipolar_confidence_from_flow(flow, F) if F is not None else homography_confidence(flow)
-        maps.append(c if c is not None else np.ones(flow.shape[:2], np.float32))
+        maps.append(epipolar_confidence_from_flow(backend.flow(frames[t], frames[s]), F_of(t, s)))
     return maps
 
 

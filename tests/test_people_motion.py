@@ -93,3 +93,35 @@ def test_no_parallax_flow_has_no_fundamental_but_a_homography():
     assert fit_fundamental(flow, step=4) is None
     c = homography_confidence(flow, step=4)
     assert c[person].max() == 0.0 and c[~person].min() > 0.99
+
+
+def _smooth_texture(rng, h, w):
+    import cv2
+
+    return cv2.GaussianBlur(rng.uniform(0, 255, (h, w, 3)).astype(np.float32), (0, 0), 2.0).clip(0, 255).astype(np.uint8)
+
+
+def test_flow_motion_source_finds_a_mover_under_a_panning_camera():
+    """No cameras: the pan is one homography; the person moving against it is what the flow leaves unexplained."""
+    from mcfx.people.motion import FlowMotionSource
+
+    rng = np.random.default_rng(2)
+    h, w, n = 144, 256, 6
+    world = _smooth_texture(rng, h, w + 40)
+    person_tex = _smooth_texture(rng, 60, 26)
+    frames, truth = [], []
+    for t in range(n):
+        img = world[:, 2 * t:2 * t + w].copy()  # the camera pans 2 px / frame
+        v0, u0 = 40, 100 + 3 * t  # the person walks the other way
+        img[v0:v0 + 60, u0:u0 + 26] = person_tex
+        m = np.zeros((h, w), bool)
+        m[v0:v0 + 60, u0:u0 + 26] = True
+        frames.append(img)
+        truth.append(m)
+    result = FlowMotionSource().detect(frames, PeopleContext())
+    ious = [_iou(result.mask(t), truth[t]) for t in range(n)]
+    # The region also holds the strip the person just uncovered (no valid flow there), hence IoU ~0.6.
+    assert np.mean(ious) > 0.5, ious
+    assert all(len(result.people[t]) == 1 for t in range(n))
+    recall = np.mean([(result.mask(t) & truth[t]).sum() / truth[t].sum() for t in range(n)])
+    assert recall > 0.6  # DIS follows the background on part of a small fast mover

@@ -19,7 +19,8 @@ _LEARNED_STATE = "installed" if learned_available() else f"NOT INSTALLED; instal
                    "white = person. They replace the automatic masks.")
 @click.option("--sources", default="learned,motion", show_default=True,
               help="Automatic sources, comma-separated: learned (mediapipe BlazePose, optional install), selfie "
-                   "(mediapipe selfie matte), motion (epipolar violations; needs `mcfx parallax` first). "
+                   "(mediapipe selfie matte), motion (epipolar violations: the parallax stage's C_ep when "
+                   "`mcfx parallax` has run, else the flow's dominant motion). "
                    f"mediapipe: {_LEARNED_STATE}.")
 @click.option("--dilate", "dilate_px", type=click.IntRange(0, 50), default=2, show_default=True,
               help="Grow the final masks by this many pixels (at working resolution).")

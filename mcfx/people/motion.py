@@ -8,7 +8,8 @@ who stand still (they obey the constraint), and it has no meaning without camera
 
 Inputs are plain arrays: per-frame C_ep maps (H, W) float32 in [0, 1], NaN where unknown.
 `epipolar_confidence_from_flow` computes C_ep from a flow field and a fundamental matrix; `fit_fundamental` estimates F
-from the flow alone (RANSAC), for clips without a camera solve (benchmarks, previews).
+from the flow alone (RANSAC). `FlowMotionSource` uses these for clips without a camera solve (static or panning
+camera): there the homography residual plays the role of C_ep.
 """
 
 from __future__ import annotations
@@ -152,3 +153,46 @@ def motion_regions(c_ep: np.ndarray, params: MotionSource = MotionSource()) -> l
         inside = np.nan_to_num(c[mask], nan=1.0)
         out.append((mask, float(np.clip(1.0 - inside.mean(), 0.0, 1.0))))
     return out
+
+
+def flow_confidence_maps(frames: Sequence[np.ndarray], backend=None, gap: int = 2,
+                         on_frame=None) -> list[np.ndarray]:
+    """C_ep-like maps (H, W) float32 for clips without a camera solve, one per frame.
+
+    Each frame's flow to the frame `gap` ahead (behind, at the end) is explained by the dominant motion: F
+    fitted by RANSAC when the flow has parallax (`fit_fundamental`), else one homography (static or panning
+    camera, `homography_confidence`). Pixels the model does not explain get low values, as with C_ep.
+    backend: a FlowBackend (default DISFlow("medium")); on_frame: called once per frame (progress).
+    """
+    from mcfx.flow import DISFlow
+
+    backend = backend or DISFlow("medium")
+    n = len(frames)
+    maps = []
+    for t in range(n):
+        s = t + gap if t + gap < n else max(0, t - gap)
+        if s == t:
+            maps.append(np.ones(frames[t].shape[:2], np.float32))
+            continue
+        flow = backend.flow(frames[t], frames[s])
+        F = fit_fundamental(flow)
+        c = epipolar_confidence_from_flow(flow, F) if F is not None else homography_confidence(flow)
+        maps.append(c if c is not None else np.ones(flow.shape[:2], np.float32))
+        if on_frame is not None:
+            on_frame()
+    return maps
+
+
+@dataclass(frozen=True)
+class FlowMotionSource:
+    """The motion source for clips without cameras (no parallax stage): regions the flow's dominant motion
+    does not explain (`flow_confidence_maps`), found as in `MotionSource`. Its maps are single-pair, so the
+    default threshold 0.5 applies. Combined like the motion source (same name)."""
+
+    regions: MotionSource = MotionSource()
+    gap: int = 2
+    name: str = "motion"
+
+    def detect(self, frames: Sequence[np.ndarray], context: PeopleContext) -> SourceResult:
+        maps = flow_confidence_maps(frames, gap=self.gap, on_frame=context.on_frame)
+        return self.regions.detect(frames, PeopleContext(epipolar_confidence=maps, fps=context.fps))

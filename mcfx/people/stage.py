@@ -21,6 +21,7 @@ import numpy as np
 from mcfx.errors import McfxError
 from mcfx.people.base import PeopleContext, PeopleResult, Person, SourceResult, default_keypoint_radius
 from mcfx.people.combine import CombineParams, run_people
+from mcfx.people.motion import FlowMotionSource, MotionSource
 from mcfx.people.keypoints import JOINT_LABELS, JOINT_NAMES, N_JOINTS, SKELETON, render_label_map
 from mcfx.progress import Progress
 
@@ -95,12 +96,12 @@ def draw_preview(rgb: np.ndarray, mask: np.ndarray, people) -> np.ndarray:
 
 
 def build_sources(names: Sequence[str], mattes: str | Path | None, progress: Progress,
-                  motion_threshold: float = FUSED_C_EP_THRESHOLD) -> list:
+                  motion_threshold: float = FUSED_C_EP_THRESHOLD, with_cameras: bool = True) -> list:
     """Source objects for the requested names; a missing mediapipe is reported and skipped, not fatal
-    when another source (mattes or motion) is left."""
+    when another source (mattes or motion) is left. with_cameras: the motion source reads the parallax
+    stage's C_ep (else it computes its own maps from the flow: `FlowMotionSource`)."""
     from mcfx.people.learned import INSTALL_HINT, MediapipeSource, SelfieSource, learned_available
     from mcfx.people.mattes import MatteSource
-    from mcfx.people.motion import MotionSource
 
     bad = [n for n in names if n not in SOURCES]
     if bad:
@@ -120,7 +121,7 @@ def build_sources(names: Sequence[str], mattes: str | Path | None, progress: Pro
         if "selfie" in names:
             sources.append(SelfieSource())
     if "motion" in names:
-        sources.append(MotionSource(threshold=motion_threshold))
+        sources.append(MotionSource(threshold=motion_threshold) if with_cameras else FlowMotionSource())
     return sources
 
 
@@ -173,7 +174,8 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
     """The people stage on a workspace: reads frames (and parallax C_ep when that stage has run), writes
     people/%05d.png + people/keypoints.json (and people_preview.mp4). Returns a summary dict.
 
-    The motion source is used only when the parallax stage is complete (its npz hold epipolar_confidence).
+    The motion source reads the parallax stage's C_ep when that stage is complete, else it computes its own
+    maps from the flow (`FlowMotionSource`: static or panning cameras, clips the camera solve refused).
     stage_name: the manifest record (the pipeline may run a first pass, e.g. "people_initial", before
         parallax exists and the full one after; both write people/).
     """
@@ -184,22 +186,24 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
     n = len(frames)
     have_parallax = all(ws.parallax_path(i).exists() for i in range(n)) and bool(
         ws.manifest["stages"].get("parallax", {}).get("complete"))
-    names = [s for s in sources if s != "motion" or have_parallax]
+    names = list(sources)
     if "motion" in sources and not have_parallax:
-        progress.message("people: motion source skipped (run `mcfx parallax` first to enable it)")
+        progress.message("people: no parallax stage; the motion source uses the flow's dominant motion instead")
     mattes_key = _mattes_key(Path(mattes)) if mattes is not None else None
-    stage_params = {"sources": names, "mattes": mattes_key, "combine": asdict(params), "version": 1}
-    stage = ws.stage(stage_name, stage_params, depends_on=["parallax"] if "motion" in names else [],
+    stage_params = {"sources": names, "mattes": mattes_key, "combine": asdict(params), "version": 2,
+                    "motion_from": ("parallax" if have_parallax else "flow") if "motion" in names else None}
+    uses_parallax = "motion" in names and have_parallax
+    stage = ws.stage(stage_name, stage_params, depends_on=["parallax"] if uses_parallax else [],
                      outputs=["people", "people_preview.mp4"])
     out_dir = ws.path / "people"
     if stage.done and not force and (out_dir / "keypoints.json").exists():
         progress.message("people: cached")
         return dict(stage.summary)
-    built = build_sources(names, mattes, progress)
+    built = build_sources(names, mattes, progress, with_cameras=have_parallax)
     if not built:
-        raise McfxError("no people source to run", "pass --mattes, or run `mcfx parallax` first for --sources motion")
+        raise McfxError("no people source to run", "pass --mattes, or --sources learned,motion")
     context = PeopleContext(fps=ws.fps)
-    if any(s.name == "motion" for s in built):
+    if any(isinstance(s, MotionSource) for s in built):
         maps = []
         for i in range(n):
             pp = ws.load_parallax(i)
