@@ -344,8 +344,7 @@ class EyeRenderer:
                 hole &= ~take
         inpainted = hole.copy()
         if hole.any():
-            # The sheet depth (where present) stands in for depth inside gaps when choosing a side.
-            rgb = fill_from_background(rgb, np.where(hole, sheet, depth), hole)
+            rgb = fill_from_background(rgb, depth, hole)  # sides compared by the depth of what was drawn
         return EyeView(rgb, own, filled, inpainted)
 
 
