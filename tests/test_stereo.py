@@ -11,9 +11,9 @@ import cv2
 import numpy as np
 import pytest
 
+from mcfx.effects.clip_view import ArrayClip
 from mcfx.effects.stereo import (
     LAYOUTS,
-    ArrayClip,
     EyeRenderer,
     StereoParams,
     compose_layout,

@@ -22,7 +22,7 @@ from typing import Iterable, Iterator, Sequence
 import cv2
 import numpy as np
 
-from mcfx.geometry import Camera, backproject, project, transform_points
+from mcfx.geometry import Camera, project, transform_points
 
 # Default aperture: at f/2.8 a point at infinity blurs to a radius of 1.2 % of the image width
 # (23 px at 1920 wide, 6 px at 512): a strong but not grotesque portrait look.

@@ -26,7 +26,7 @@ from typing import Iterator, Sequence
 import cv2
 import numpy as np
 
-from mcfx.effects.clip_view import ArrayClip, ClipView
+from mcfx.effects.clip_view import ClipView
 from mcfx.geometry import Camera, project, relative_pose, scale_intrinsics, transform_points
 from mcfx.progress import Progress
 
