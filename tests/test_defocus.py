@@ -218,7 +218,6 @@ class TestFocusTracks:
         assert np.std(np.log(sm)) < 0.45 * np.std(np.log(track))  # theory: 0.31
 
 
-@pytest.mark.slow
 def test_no_leak_around_synthetic_person(small_synth_clip):
     """Focus on the person of a rendered clip: no person colour leaks into the blurred background."""
     clip = small_synth_clip

@@ -185,7 +185,6 @@ class TestEyeViewsOnPlanes:
         assert all(s.own > 0.9 for s in stats)
 
 
-@pytest.mark.slow
 def test_right_eye_on_synthetic_clip_vs_ground_truth(small_synth_clip):
     """Right eye of the rendered room with walking people vs the generator's render from the shifted camera."""
     from mcfx.effects.stereo import BASELINE_FRACTION, clip_depth_stats
