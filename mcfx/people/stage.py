@@ -184,8 +184,9 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
     progress = progress or Progress(quiet=True)
     frames = np.asarray(ws.frames())
     n = len(frames)
-    have_parallax = all(ws.parallax_path(i).exists() for i in range(n)) and bool(
-        ws.manifest["stages"].get("parallax", {}).get("complete"))
+    # Frames without a source pair have no parallax file; the motion source skips those frames.
+    have_parallax = bool(ws.manifest["stages"].get("parallax", {}).get("complete")) and any(
+        ws.parallax_path(i).exists() for i in range(n))
     names = list(sources)
     if "motion" in sources and not have_parallax:
         progress.message("people: no parallax stage; the motion source uses the flow's dominant motion instead")
@@ -206,8 +207,7 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
     if any(isinstance(s, MotionSource) for s in built):
         maps = []
         for i in range(n):
-            pp = ws.load_parallax(i)
-            maps.append(pp.get("epipolar_confidence"))
+            maps.append(ws.load_parallax(i).get("epipolar_confidence") if ws.parallax_path(i).exists() else None)
         context = PeopleContext(epipolar_confidence=maps, fps=ws.fps)
     stage.begin(force=force)
     # The slow learned sources are cached apart from the stage, so a second pass (after parallax, adding the
