@@ -491,6 +491,11 @@ def run_workspace_stage(ws, params: ParallaxParams = ParallaxParams(), n_sources
                               "depth needs a camera that moves sideways; `mcfx depth` falls back to the "
                               "single-view network when it is installed")
     sources_of = sources_from_pairs(ws.load_pairs(), n_sources)
+    if not sources_of:
+        from mcfx.errors import NoParallaxError
+
+        raise NoParallaxError("pairs.json holds no frame pair: no two frames have enough baseline and overlap",
+                              "depth from parallax needs a camera that moves sideways between nearby frames")
     # mask_stage: the people stage whose masks zero human pixels. `mcfx depth` passes its first people pass
     # ("people_initial", no motion source) because the final people pass reads this stage's C_ep.
     people_done = bool(ws.manifest["stages"].get(mask_stage, {}).get("complete"))

@@ -512,3 +512,14 @@ def test_clip_parallax_swaps_a_failing_far_source_for_the_halfway_frame(small_sy
     off = dict(clip_parallax(clip.frames, clip.cameras, sources_of, None, FailsOnFrame20(),
                              replace(ParallaxParams(), min_pair_coverage=0.0)))[10]
     assert off.sources == (20, 7) and off.coverage < res.coverage
+
+
+def test_parallax_command_with_empty_pairs(small_synth_clip, tmp_path):
+    from click.testing import CliRunner
+
+    from mcfx.cli import main
+
+    video, ws_path = _synth_workspace(small_synth_clip, tmp_path)
+    (ws_path / "pairs.json").write_text("[]")
+    result = CliRunner().invoke(main, ["parallax", str(video), "-o", str(ws_path), "-q"])
+    assert result.exit_code == 3 and "no frame pair" in result.output
