@@ -490,7 +490,17 @@ def run_workspace_stage(ws, params: ParallaxParams = ParallaxParams(), n_sources
         raise NoParallaxError(f"no depth from parallax for this clip: {verdict}",
                               "depth needs a camera that moves sideways; `mcfx depth` falls back to the "
                               "single-view network when it is installed")
-    sources_of = sources_from_pairs(ws.load_pairs(), n_sources)
+    from mcfx.pairs import pairs_from_json
+
+    try:
+        rows = ws.load_pairs()
+    except ValueError as err:  # not JSON at all
+        raise McfxError(f"{ws.path / 'pairs.json'} is not valid JSON ({err})",
+                        "re-run `mcfx cameras --force`") from err
+    pairs_from_json(rows)  # validates every field, McfxError naming the problem
+    if any(not 0 <= int(p["ref"]) < ws.n_frames or not 0 <= int(p["src"]) < ws.n_frames for p in rows):
+        raise McfxError("pairs.json names frames this clip does not have", "re-run `mcfx cameras --force`")
+    sources_of = sources_from_pairs(rows, n_sources)
     if not sources_of:
         from mcfx.errors import NoParallaxError
 

@@ -523,3 +523,17 @@ def test_parallax_command_with_empty_pairs(small_synth_clip, tmp_path):
     (ws_path / "pairs.json").write_text("[]")
     result = CliRunner().invoke(main, ["parallax", str(video), "-o", str(ws_path), "-q"])
     assert result.exit_code == 3 and "no frame pair" in result.output
+
+
+@pytest.mark.parametrize("content,message", [("{not json", "not valid JSON"), ('[{"ref": 1}]', "malformed"),
+                                             ('[{"ref": 1, "src": 400, "baseline": 1, "overlap": 0.9}]',
+                                              "does not have")])
+def test_parallax_command_rejects_bad_pairs_json(small_synth_clip, tmp_path, content, message):
+    from click.testing import CliRunner
+
+    from mcfx.cli import main
+
+    video, ws_path = _synth_workspace(small_synth_clip, tmp_path)
+    (ws_path / "pairs.json").write_text(content)
+    result = CliRunner().invoke(main, ["parallax", str(video), "-o", str(ws_path), "-q"])
+    assert result.exit_code == 2 and message in result.output, result.output
