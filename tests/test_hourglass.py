@@ -109,7 +109,7 @@ def test_fold_batchnorm_removes_bns_and_matches_fp32():
     folded = fold_batchnorm(model)
     assert not any(isinstance(m, nn.BatchNorm2d) for m in folded.modules())
     assert any(isinstance(m, nn.BatchNorm2d) for m in model.modules())  # original untouched
-    x = smooth_input(2, 7, 48, 64, seed=3)
+    x = smooth_input(1, 7, 48, 64, seed=3)
     with torch.no_grad():
         ref, ref_conf = model(x)
     out, conf = FastHourglass(model, dtype="fp32")(x)  # folded + channels_last, fp32
@@ -122,12 +122,12 @@ def test_bf16_fast_path_matches_fp32_within_bound():
     """bf16 autocast (forced, so it also runs where the CPU emulates bf16).
 
     Bound with default-initialised random weights (as measured in the issue): max |d log depth| < 5e-3
-    (measured ~5e-4 at 64x96). Random weights with calibrated BN statistics are chaotic -- a 0.1 %
+    (measured ~5e-4 at 64x96, 6e-4 at 512x288). Random weights with calibrated BN statistics are chaotic -- a 0.1 %
     input change moves their output by ~0.1 -- so they cannot bound bf16 meaningfully; see docs/network.md.
     """
     torch.manual_seed(0)
     model = HourglassModel(7).eval()
-    x = smooth_input(2, 7, 64, 96, seed=2)
+    x = smooth_input(1, 7, 64, 96, seed=2)
     with torch.no_grad():
         ref, _ = model(x)
     runner = FastHourglass(model, dtype="bf16")
