@@ -36,6 +36,7 @@ class RemovePeopleParams:
     window: int = 200  # source frames at most this many frames away from the target
     max_sources: int = 12  # render at most this many sources per target
     dilate: int = 3  # grow person masks by this many output pixels (masks miss hair and edges)
+    source_dilate: int = 3  # ... and in source frames, where a missed edge would paste a ghost of the person
     max_stretch: float = 0.06  # relative depth jump that marks a heightfield triangle as a discontinuity
     front_tolerance: float = 0.03  # a fill must lie behind the removed person's depth by at least -3 %
     background_tolerance: float = 0.25  # ... and not more than 25 % in front of the background estimate
@@ -184,7 +185,7 @@ class PeopleRemover:
         mask = _as_mask(self.masks[i])
         # dilate in the mask's own pixels by the output dilation scaled to that resolution
         out_w = np.asarray(self.frames[i]).shape[1]
-        r = int(np.ceil(self.params.dilate * mask.shape[1] / out_w))
+        r = int(np.ceil(self.params.source_dilate * mask.shape[1] / out_w))
         hf = self.renderer.heightfield(depth, self.cameras[i].K, np.asarray(self.frames[i]),
                                        person=_dilate(mask, r), max_stretch=self.params.max_stretch)
         self._hf[i] = hf
