@@ -312,7 +312,7 @@ class GeometricParams:
     cut: float = 1e-4  # affinity factor across person boundaries (small: env holes must not take people's depth)
     enclosed_floor_weight: float = 0.1  # floor-plane prior in env holes that touch no env data
     min_confidence: float = 0.05  # D_pp pixels below this confidence are ignored
-    ring: float = 0.008  # width of the dropped ring around people, fraction of the long image side
+    ring: float = 0.03  # width of the dropped ring around people, fraction of the long image side (halos + cover)
     person_weight: float = 4.0  # data weight of the person prior
     sparse_weight: float = 0.5  # data weight of projected SfM points on pixels without D_pp
     static_cep: float = 0.7  # median C_ep on a person above which they count as static ...
@@ -384,7 +384,7 @@ class GeometricEngine:
 
     # ---- people
     def _person_priors(
-        self, f: FrameInputs, floor: Plane | None, env_valid: np.ndarray
+        self, f: FrameInputs, floor: Plane | None, env_valid: np.ndarray, ring_px: int
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[PersonPrior]]:
         """Prior log depth (H, W), its weight (H, W), instance labels (H, W), one PersonPrior per instance."""
         p = self.params
@@ -421,11 +421,14 @@ class GeometricEngine:
             u_c = float(np.median(xs[foot]))
             u_lo, u_hi = int(xs[foot].min()), int(xs[foot].max())
             # what lies just below the feet?
-            r0, r1 = bottom + 1, min(h, bottom + 1 + max(4, h // 30))
+            # (environment data starts beyond the dropped ring around people)
+            r0, r1 = bottom + 1, min(h, bottom + 1 + ring_px + max(4, h // 30))
             c0, c1 = max(0, u_lo - 2), min(w, u_hi + 3)
             below_lab = labels[r0:r1, c0:c1]
             below_env = env_valid[r0:r1, c0:c1]
-            z_below = float(np.median(dpp[r0:r1, c0:c1][below_env])) if below_env.any() else np.nan
+            # the first row with data below the feet: the occluder's edge nearest the person (its tightest bound)
+            rows_with = np.flatnonzero(below_env.any(axis=1))
+            z_below = float(np.median(dpp[r0 + rows_with[0], c0:c1][below_env[rows_with[0]]])) if len(rows_with) else np.nan
             kind, z_anchor = "none", np.nan
             if bottom >= h - 2:
                 kind = "border"
@@ -489,7 +492,7 @@ class GeometricEngine:
         near_people = cv2.dilate(human.astype(np.uint8), np.ones((2 * ring_px + 1,) * 2, np.uint8)).astype(bool)
         env_valid = has & ~near_people & (conf >= p.min_confidence)
 
-        prior, prior_w, labels, report = self._person_priors(f, floor, env_valid)
+        prior, prior_w, labels, report = self._person_priors(f, floor, env_valid, ring_px)
         static = np.zeros((h, w), bool)
         for r in report:
             if r.kind == "static":
