@@ -297,3 +297,18 @@ def test_ground_support_separates_a_floor_from_clutter():
     assert abs(good.normal @ up) > 0.999 and abs(good.offset + 1.0) < 1e-3
     bad = fit_ground_plane(np.concatenate([floor[:150], clutter]), up)
     assert bad is None or bad.support < 0.2
+
+
+def test_contact_shadow_footprint_is_solid():
+    import trimesh
+
+    from mcfx.render import mesh_data_from_trimesh
+
+    box = trimesh.creation.box(extents=(1.0, 1.0, 1.0))  # many overlapping triangles project onto one footprint
+    box.apply_translation([0, 0.5, 0])  # standing on y = 0
+    mesh = mesh_data_from_trimesh(box)
+    shadow = contact_shadow(mesh, Plane(np.array([0.0, 1.0, 0.0]), 0.0), strength=0.6, resolution=64)
+    alpha = shadow.colors[:, 3].reshape(64, 64)
+    centre = alpha[28:36, 28:36]
+    assert centre.min() > 0.5  # under the box: dark everywhere (no even-odd holes)
+    assert alpha[0].max() < 0.05 and alpha[:, 0].max() < 0.05  # fades out at the quad's border

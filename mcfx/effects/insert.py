@@ -261,9 +261,8 @@ def contact_shadow(mesh_world: MeshData, plane: Plane, strength: float = 0.55, r
     a /= np.linalg.norm(a)
     b = np.cross(n, a)
     v = mesh_world.vertices
-    height = plane.distance(v)
     size = float(np.ptp(v @ a) + np.ptp(v @ b)) / 2 + 1e-9
-    tall = float(np.ptp(height)) + 1e-9
+    tall = float(np.ptp(plane.distance(v))) + 1e-9
     centre2 = np.array([(v @ a).mean(), (v @ b).mean()])
     half = 1.2 * size  # the shadow quad is larger than the object
     img = np.zeros((resolution, resolution), np.float32)
@@ -272,12 +271,13 @@ def contact_shadow(mesh_world: MeshData, plane: Plane, strength: float = 0.55, r
     px = ((coords - centre2) / (2 * half) + 0.5) * resolution - 0.5
     # weight each triangle by how close it is to the ground (a contact shadow, not a cast shadow)
     near = 1.0 - np.clip(plane.distance(tri.reshape(-1, 3)).reshape(-1, 3).min(1) / (0.5 * tall), 0, 1)
-    for level in (0.25, 0.5, 0.75, 1.0):
-        sel = near >= level - 0.125
-        if sel.any():
-            layer = np.zeros_like(img)
-            cv2.fillPoly(layer, [np.round(p * 4).astype(np.int32) for p in px[sel]], level, shift=2)
-            img = np.maximum(img, layer)
+    # one triangle at a time (a multi-polygon fill would cancel overlaps, even-odd), nearest to the ground
+    # last so it wins: the footprint keeps the strongest weight over each texel
+    order = np.argsort(near)
+    keep = order[near[order] > 0]
+    fixed = np.round(px * 4).astype(np.int32)
+    for f in keep:
+        cv2.fillConvexPoly(img, fixed[f], float(near[f]), lineType=cv2.LINE_8, shift=2)
     img = cv2.GaussianBlur(img, (0, 0), resolution / 18)
     alpha = np.clip(img * strength, 0, 1)
     g = (np.arange(resolution) + 0.5) / resolution * 2 * half - half
