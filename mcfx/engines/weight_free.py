@@ -4,19 +4,22 @@ Why: without the paper's network, D_pp alone has holes exactly where the interes
 the ring around them, depth edges). Nearest-valid fill or inpainting paints each person with the wall
 behind. This engine instead
 
-1. fits the floor plane once per batch, in world coordinates (RANSAC on back-projected confident D_pp of
-   the lower image plus the SfM points, normal near the cameras' "up"), so it is the same plane in every frame;
+1. fits the floor plane once per batch (or takes one for the whole clip, `floor_from_points`), in world
+   coordinates: RANSAC with the normal near the cameras' "up", on the SfM points when they hold a floor,
+   else on back-projected confident D_pp of the lower image (biased on grazing floors);
 2. gives every person instance (connected component of the people mask) a depth prior: the ray through
    the person's lowest visible pixel (ground contact) meets the floor, and the person is an upright plane
-   through that point, facing the camera. Hidden contacts (bottom touches the image border, furniture or
-   another person in front) fall back to the occluder's depth at the person's bottom (a lower bound), then to
-   the nearest confident environment depth there. People whose pixels have high C_ep *and* valid D_pp
-   (people who are in fact static) keep their parallax depth instead;
+   through that point, facing the camera. Hidden contacts fall back: feet below the image's bottom edge
+   -> the floor at the bottom row (an upper bound); furniture or another person just below -> the
+   occluder's depth (a lower bound); no floor -> the nearest confident environment depth around the
+   person's bottom. People who are in fact static (most of their pixels with D_pp and high C_ep, and that
+   D_pp consistent with those geometric bounds) keep their parallax depth instead;
 3. solves an edge-aware weighted least squares (colourisation-style) problem in log depth: data = D_pp with
-   weight C (dropped in a thin ring around people, where flow halos live), person priors and SfM points;
-   smoothness = image-affinity weighted differences between 4-neighbours, cut across person boundaries so
-   people and background do not bleed into each other. Solved coarse-to-fine: a direct solve at 1/4
-   resolution, then preconditioned conjugate gradients at full resolution from that start.
+   weight C (dropped in a ring around people, where real D_pp is wrong: flow halos, background the walker
+   covers in the source frames), person priors, SfM points, and the floor in background holes enclosed by
+   people; smoothness = image-affinity weighted differences between 4-neighbours, cut across person
+   boundaries so people and background do not bleed into each other. Solved coarse-to-fine: a direct solve
+   at 1/4 resolution, then Jacobi-scaled conjugate gradients at full resolution from that start.
 
 Output: (H, W) float32 camera z in the solve's scene units, every pixel > 0.
 """
