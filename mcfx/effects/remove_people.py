@@ -232,6 +232,9 @@ class PeopleRemover:
         depth_t = np.asarray(self.depths[t], dtype=np.float32)
         h, w = depth_t.shape
         hole_w = _dilate(_resize_mask(hole, (w, h)), 1)
+        if not hole_w.any():  # a sliver lost in the resize: keep the pixels it maps to
+            hy, hx = np.nonzero(hole)
+            hole_w[np.clip(hy * h // H, 0, h - 1), np.clip(hx * w // W, 0, w - 1)] = True
         bg_w = background_depth_estimate(depth_t, hole_w)
         K_out = scale_intrinsics(cam_t.K, W / w, H / h)
         # the depth checks are tolerance tests, so a plain bilinear upsampling is enough here
