@@ -237,6 +237,7 @@ def test_command_end_to_end_and_bad_input(small_synth_clip, tmp_path):
     assert np.linalg.norm(anchor - expected) < 1e-6
     info = probe(out)
     assert (info.width, info.height, info.n_frames) == (clip.width, clip.height, clip.n_frames)
+    assert info.has_audio
     frames = np.stack(list(read_frames(out)))
     changed = np.abs(frames.astype(int) - clip.frames.astype(int)).sum(-1) > 60
     for i in (0, clip.n_frames - 1):  # the object shows near the anchor's projection in every frame

@@ -120,7 +120,7 @@ def make_gt_workspace(clip, folder, people: bool = True):
     """A workspace in the public layout (cameras.json, depth/, people/) filled with the clip's ground truth."""
     from mcfx.workspace import Workspace, atomic_save_npy, atomic_write_image, atomic_write_json
 
-    video = clip.write_video(folder / "clip.mp4")
+    video = clip.write_video(folder / "clip.mp4", audio=True)
     ws = Workspace.open(video, folder / "clip.mcfx")
     assert ws.working_size == (clip.width, clip.height)
     atomic_write_json(ws.path / "cameras.json", {
@@ -155,7 +155,7 @@ def test_command_end_to_end(small_synth_clip, tmp_path):
     assert summary["frames"] == clip.n_frames and 0.3 < summary["filled_from_frames"] <= 1.0
     info = probe(out)
     assert (info.width, info.height, info.n_frames) == (clip.width, clip.height, clip.n_frames)
-    assert abs(info.fps - clip.fps) < 0.01
+    assert abs(info.fps - clip.fps) < 0.01 and info.has_audio  # the clip's audio is carried over
     frames = np.stack(list(read_frames(out)))
     masks = clip.person_ids > 0
     hole_err = np.abs(frames.astype(int) - clip.background.astype(int))[masks].mean()
