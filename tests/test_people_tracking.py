@@ -5,7 +5,7 @@ import numpy as np
 from mcfx.flow import DISFlow
 from mcfx.people.base import Person
 from mcfx.people.combine import flow_cache
-from mcfx.people.tracking import TrackingParams, assign_tracks, fill_gaps, warp_mask
+from mcfx.people.tracking import TrackingParams, assign_tracks, fill_gaps, shift_mask
 
 
 def _iou(a, b):
@@ -33,12 +33,13 @@ def _moving_disk_clip(n=10, h=96, w=128, speed=4.0, radius=18):
     return frames, masks
 
 
-def test_warp_mask_by_constant_flow():
+def test_shift_mask_moves_by_the_median_flow():
     m = np.zeros((20, 20), bool)
     m[5:10, 5:10] = True
     flow = np.zeros((20, 20, 2), np.float32)
-    flow[..., 0] = -3.0  # pixel (u, v) of frame t came from (u - 3, v) of frame s
-    out = warp_mask(m, flow)
+    flow[..., 0] = 3.0
+    flow[5, 5] = [40.0, 40.0]  # one outlier does not move the person
+    out = shift_mask(m, flow)
     assert out[5:10, 8:13].all() and out.sum() == 25
 
 

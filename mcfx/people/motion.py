@@ -4,12 +4,13 @@ A static scene point seen by a moving camera flows along its epipolar line; a mo
 parallax stage measures this as C_ep = max(0, 1 - (d_ep / e_t)^2), e_t = 2 px (official spec 3.2), where d_ep
 is the distance of the flowed point to its epipolar line. Connected regions of low C_ep that are the size and
 shape of a person are returned as people. This catches moving people a detector misses; it cannot see people
-who stand still (they obey the constraint), and it has no meaning without camera translation.
+who stand still (they obey the constraint). Without camera translation C_ep is undefined; `FlowMotionSource`
+then explains the flow by one homography instead (static or panning camera).
 
 Inputs are plain arrays: per-frame C_ep maps (H, W) float32 in [0, 1], NaN where unknown.
 `epipolar_confidence_from_flow` computes C_ep from a flow field and a fundamental matrix; `fit_fundamental` estimates F
-from the flow alone (RANSAC). `FlowMotionSource` uses these for clips without a camera solve (static or panning
-camera): there the homography residual plays the role of C_ep.
+from the flow alone (RANSAC); `flow_confidence_maps` builds per-frame maps from these for clips without a camera
+solve.
 """
 
 from __future__ import annotations

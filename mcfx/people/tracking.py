@@ -74,17 +74,6 @@ def assign_tracks(people: Sequence[Sequence[Person]], params: TrackingParams = T
     return out
 
 
-def warp_mask(mask: np.ndarray, flow_to_source: np.ndarray) -> np.ndarray:
-    """Carry a mask (H, W) bool of frame s to frame t, given the flow (H, W, 2) from t to s."""
-    h, w = mask.shape
-    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
-    mx = u + flow_to_source[..., 0]
-    my = v + flow_to_source[..., 1]
-    warped = cv2.remap(mask.astype(np.float32), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                       borderValue=0.0)
-    return warped > 0.5
-
-
 def shift_mask(mask: np.ndarray, flow_from_mask: np.ndarray) -> np.ndarray:
     """Move a mask (H, W) bool by the median of the flow (H, W, 2) over its pixels (mask's frame -> next).
 
