@@ -299,6 +299,16 @@ def fuse_epipolar(pairs: Sequence[PairParallax]) -> np.ndarray:
     return weighted.astype(np.float32)
 
 
+def grow_person_mask(human: np.ndarray, pixels: int) -> np.ndarray:
+    """(H, W) bool person mask grown by a disk of `pixels` radius (DIS drags a person's flow a few pixels
+    into the background, so D_pp right next to a person is unreliable)."""
+    human = np.asarray(human, bool)
+    if pixels <= 0:
+        return human
+    k = 2 * pixels + 1
+    return cv2.dilate(human.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))) > 0
+
+
 def combine_pairs(
     pairs: Sequence[PairParallax],
     source_indices: Sequence[int],
@@ -313,10 +323,7 @@ def combine_pairs(
     depth, conf, count = fuse_candidates(depths, confs, params.min_confidence, params.fusion_agreement)
     human = None if human_mask is None else np.asarray(human_mask, bool)
     env = np.ones(depth.shape, bool) if human is None else ~human
-    grown = human
-    if human is not None and params.human_dilate_px > 0:
-        k = 2 * params.human_dilate_px + 1
-        grown = cv2.dilate(human.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))) > 0
+    grown = None if human is None else grow_person_mask(human, params.human_dilate_px)
     keep_env = np.ones(depth.shape, bool) if grown is None else ~grown
     single = [((p.confidence >= params.min_confidence) & (p.depth > 0) & keep_env).sum() for p in pairs]
     coverage_single = float(max(single) / max(1, env.sum()))

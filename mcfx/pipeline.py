@@ -118,6 +118,9 @@ def stage_depth(ws: Workspace, frames: np.ndarray, cameras_: Sequence[Camera], p
                 progress: Progress, batch: int = 4) -> None:
     """The depth engine over every frame -> depth/%05d.npy (resumes frame by frame)."""
     from mcfx.engines.base import FrameInputs
+    from mcfx.parallax import ParallaxParams, grow_person_mask
+
+    grow_px = ParallaxParams().human_dilate_px  # the same ring the parallax stage drops around people
 
     depends = ["parallax", "people"] if ws.manifest["stages"].get("parallax") else ["people"]
     stage = ws.stage("depth", engine_params, depends_on=depends, outputs=["depth"])
@@ -137,7 +140,7 @@ def stage_depth(ws: Workspace, frames: np.ndarray, cameras_: Sequence[Camera], p
                     unmasked = pp.get("depth_unmasked", pp["depth"])
                     conf_unmasked = pp.get("confidence_unmasked", pp["confidence"])
                     valid = (unmasked > 0) & (conf_unmasked >= 0.25)
-                    depth_pp = np.where(valid & ~human, unmasked, 0).astype(np.float32)
+                    depth_pp = np.where(valid & ~grow_person_mask(human, grow_px), unmasked, 0).astype(np.float32)
                     conf = np.where(depth_pp > 0, conf_unmasked, 0).astype(np.float32)
                     c_ep = pp.get("epipolar_confidence")
                     human_pp = np.where(valid & human, unmasked, 0).astype(np.float32)
