@@ -266,3 +266,15 @@ def test_workspace_clip_random_access_matches_decode(small_synth_clip, tmp_path)
     ws.depth_path(3).unlink()
     with pytest.raises(McfxError, match="no depth"):
         WorkspaceClip(ws)
+
+
+def test_divergence_sets_far_parallax():
+    from mcfx.effects.stereo import baseline_for_divergence
+
+    K = np.array([[400.0, 0, 255.5], [0, 400.0, 143.5], [0, 0, 1]])
+    b = baseline_for_divergence(2.0, K[0, 0], 512, convergence=5.0)
+    left, right = eye_cameras(Camera(K, np.eye(4)), b, 5.0)
+    p = np.array([0.1, 0.0, 1.0]) * 1e9
+    ul = project(transform_points(left.world_to_cam, p), left.K)[0][0]
+    ur = project(transform_points(right.world_to_cam, p), right.K)[0][0]
+    assert ur - ul == pytest.approx(0.02 * 512, rel=1e-6)

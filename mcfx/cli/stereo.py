@@ -25,6 +25,8 @@ def _layout_help() -> str:
               help="Interaxial distance in scene units (default: the clip's median depth / 30).")
 @click.option("--baseline-fraction", type=float, default=None,
               help="Interaxial distance as a fraction of the clip's median depth (instead of --baseline).")
+@click.option("--divergence", type=float, default=None,
+              help="Instead of --baseline: parallax of the far background in % of the width (iw3-style, e.g. 2).")
 @click.option("--convergence", type=float, default=None,
               help="Depth of zero parallax (the screen plane) in scene units; default: the median depth; "
                    "'inf' for parallel cameras.")
@@ -35,20 +37,22 @@ def _layout_help() -> str:
 @click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress on stderr.")
 @click.option("--json", "as_json", is_flag=True, help="Print a machine-readable summary on stdout.")
-def stereo_command(clip, out, workspace, fps, layout, baseline, baseline_fraction, convergence, eyes, fill_frames,
-                   overwrite, quiet, as_json):
+def stereo_command(clip, out, workspace, fps, layout, baseline, baseline_fraction, divergence, convergence, eyes,
+                   fill_frames, overwrite, quiet, as_json):
     """Render a stereo video (SBS, top-bottom or anaglyph) from the clip's depth and cameras."""
     import numpy as np
 
     from mcfx.effects.clip_view import open_workspace_clip
-    from mcfx.effects.stereo import StereoParams, clip_depth_stats, fill_offsets, layout_size, stereo_frames, tagged_path
+    from mcfx.effects.stereo import (
+        StereoParams, baseline_for_divergence, clip_depth_stats, fill_offsets, layout_size, stereo_frames, tagged_path,
+    )
     from mcfx.errors import McfxError
     from mcfx.video import VideoWriter
 
-    if baseline is not None and baseline_fraction is not None:
-        raise McfxError("both --baseline and --baseline-fraction given", "pass only one")
-    if (baseline is not None and baseline <= 0) or (baseline_fraction is not None and baseline_fraction <= 0):
-        raise McfxError("the baseline must be positive", "pass --baseline > 0")
+    if sum(x is not None for x in (baseline, baseline_fraction, divergence)) > 1:
+        raise McfxError("more than one of --baseline, --baseline-fraction, --divergence given", "pass only one")
+    if any(x is not None and x <= 0 for x in (baseline, baseline_fraction, divergence)):
+        raise McfxError("the baseline must be positive", "pass --baseline / --baseline-fraction / --divergence > 0")
     if convergence is not None and not convergence > 0:
         raise McfxError(f"--convergence {convergence} must be a positive depth", "pass e.g. --convergence 3 or inf")
     if fill_frames < 0:
@@ -60,10 +64,15 @@ def stereo_command(clip, out, workspace, fps, layout, baseline, baseline_fractio
     view = open_workspace_clip(clip, workspace, fps, window=fill_frames + 1, progress=progress)
     ws = view.ws
     median = clip_depth_stats(view.depth(i) for i in range(0, ws.n_frames, max(1, ws.n_frames // 30)))
-    if baseline is None:
-        baseline = (baseline_fraction if baseline_fraction is not None else 1.0 / 30.0) * median
     if convergence is None:
         convergence = median
+    if divergence is not None:
+        if not np.isfinite(convergence):
+            raise McfxError("--divergence needs a finite --convergence", "drop --convergence inf or pass --baseline")
+        work_w = view.depth(0).shape[1]
+        baseline = baseline_for_divergence(divergence, view.camera(0).K[0, 0], work_w, convergence)
+    elif baseline is None:
+        baseline = (baseline_fraction if baseline_fraction is not None else 1.0 / 30.0) * median
     params = StereoParams(baseline=baseline, convergence=convergence, eyes=eyes, fill_offsets=fill_offsets(fill_frames))
     size = ws.source_size
     audio = None if ws.manifest.get("source", {}).get("is_image_folder") else ws.source_path

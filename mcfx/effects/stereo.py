@@ -83,6 +83,17 @@ def fill_offsets(max_offset: int) -> tuple[int, ...]:
     return tuple(o for s in steps for o in (s, -s))
 
 
+def baseline_for_divergence(divergence_percent: float, fx: float, width: int, convergence: float) -> float:
+    """Baseline giving points at infinity a parallax of `divergence_percent` % of the image width.
+
+    iw3-style control: behind-the-screen parallax tends to fx * b / convergence as depth grows, so
+    b = divergence / 100 * width * convergence / fx. fx and width in the same pixels (any resolution).
+    """
+    if not np.isfinite(convergence):
+        raise ValueError("divergence needs a finite convergence depth")
+    return divergence_percent / 100.0 * width * convergence / fx
+
+
 def clip_depth_stats(depths: Sequence[np.ndarray] | Iterator[np.ndarray]) -> float:
     """Median scene depth of a clip: the median of per-frame medians (robust to a few odd frames)."""
     meds = [float(np.median(d[::2, ::2][d[::2, ::2] > 0])) for d in depths]
