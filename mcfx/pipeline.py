@@ -358,16 +358,3 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
         ws.manifest["summary"] = summary.as_dict()
         ws.save_manifest()
     return summary
-
-
-def open_depth_workspace(clip_or_workspace: str | Path, out: str | Path | None = None,
-                         options: DepthOptions = DepthOptions(), progress: Progress | None = None) -> Workspace:
-    """A workspace whose depth is complete: an existing workspace folder as is, or a clip (depth run or reused)."""
-    path = Path(clip_or_workspace)
-    if path.is_dir() and (path / "manifest.json").exists():
-        ws = Workspace.existing(path)
-    else:
-        ws = Workspace.existing(Path(run_depth(path, out, options, progress).workspace))
-    if not ws.manifest.get("stages", {}).get("depth", {}).get("complete"):
-        raise McfxError(f"{ws.path} has no finished depth", f"run `mcfx depth {ws.source_path}` first")
-    return ws
