@@ -42,7 +42,7 @@ from mcfx.progress import Progress
 log = logging.getLogger(__name__)
 
 INVALID_ID = np.iinfo(np.uint64).max  # pycolmap's INVALID_POINT3D_ID
-SOLVER_VERSION = 1  # bump when the solve changes its results (invalidates cached cameras)
+SOLVER_VERSION = 2  # bump when the solve changes its results (invalidates cached cameras)
 CAMERAS_JSON, SPARSE_NPZ = "cameras.json", "sparse.npz"
 
 
@@ -59,17 +59,20 @@ class Attempt:
     keyframe_neighbours: int = 5   # each keyframe is matched with this many following keyframes
     focal_factor: float = 1.2      # initial focal = factor * max(W, H) (1.2 is COLMAP's; 0.87 = 60 deg FOV)
     use_masks: bool = True         # leave person pixels out of the features (when masks are given)
-    refine_k1: bool = True         # let the mapper refine SIMPLE_RADIAL's k1
+    refine_k1: bool = False        # let the mapper refine SIMPLE_RADIAL's k1 (else held at 0: pinhole)
     quadratic_pairs: bool = True   # also match keyframes 2, 4, 8, ... keyframes apart (long tracks, wide angles)
 
 
-# Cheap, different settings first: two that pass and agree end the search. first_octave=-1 was tried
-# (more features) but costs ~4x the extraction time and did not rescue the clips that failed here.
+# Cheap, different settings first: two that pass and agree end the search. Mapping with k1 held at 0
+# (a pinhole camera, what every later stage uses) is the default: on real pans a free k1 sometimes ran
+# off to nonsense (|k1| up to 21 on lucia) depending on nothing more than image order. One attempt
+# self-calibrates k1 (SIMPLE_RADIAL) and is refitted as pinhole. first_octave=-1 (more features) was
+# tried too: ~4x the extraction time, and it did not rescue the clips that failed here.
 DEFAULT_ATTEMPTS: tuple[Attempt, ...] = (
     Attempt("base"),
     Attempt("fov60-dense", keyframe_motion_px=10.0, max_keyframe_gap=3, keyframe_neighbours=6, focal_factor=0.87),
-    Attempt("no-masks", keyframe_motion_px=12.0, max_keyframe_gap=4, keyframe_neighbours=6, use_masks=False),
-    Attempt("wide-keyframes", keyframe_motion_px=20.0, max_keyframe_gap=5, keyframe_neighbours=5, focal_factor=0.87),
+    Attempt("radial", keyframe_motion_px=12.0, max_keyframe_gap=4, keyframe_neighbours=6, refine_k1=True),
+    Attempt("no-masks-wide", keyframe_motion_px=20.0, max_keyframe_gap=5, keyframe_neighbours=5, use_masks=False),
 )
 
 
@@ -79,7 +82,7 @@ class SolveOptions:
 
     attempts: tuple[Attempt, ...] = DEFAULT_ATTEMPTS
     min_coverage: float = 0.9             # fraction of frames one solve must register
-    min_tri_angle_deg: float = 4.0        # median triangulation angle of the sparse points
+    min_tri_angle_deg: float = 3.5        # median triangulation angle of the sparse points (largest ray angle per track)
     max_abs_k1: float = 0.3               # radial distortion beyond this means nonsense intrinsics
     min_points_per_frame: int = 10        # 2-D/3-D inliers for a frame to count as registered
     focal_agreement: float = 0.10         # two attempts must agree on focal within this fraction
@@ -426,8 +429,11 @@ class _Scratch:
         mo.use_gpu = False
         po = pc.ImportedPairingOptions()
         po.match_list_path = pair_file
+        vo = pc.TwoViewGeometryOptions()
+        vo.ransac.random_seed = self.options.seed  # reproducible verification (default: random)
         with self.quiet():
-            pc.match_image_pairs(path, matching_options=mo, pairing_options=po, device=self.device())
+            pc.match_image_pairs(path, matching_options=mo, pairing_options=po, verification_options=vo,
+                                 device=self.device())
         self._matched[feat].update(todo)
 
     def verified(self, feat: tuple[int, bool], a: int, b: int) -> np.ndarray:
@@ -625,8 +631,11 @@ def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, opt
     for pid, p in rec.points3D.items():
         res.points[int(pid)] = np.asarray(p.xyz, dtype=np.float64)
         res.colors[int(pid)] = np.asarray(p.color, dtype=np.uint8)
-    for i, (pid, xy) in res.obs.items():
-        errors.append(_reprojection_errors(K, res.poses[i], np.array([res.points[p] for p in pid]).reshape(-1, 3), xy))
+    for i, (pid, xy) in list(res.obs.items()):
+        e = _reprojection_errors(K, res.poses[i], np.array([res.points[p] for p in pid]).reshape(-1, 3), xy)
+        keep = e <= options.abs_pose_max_error_px  # observations the pinhole refit cannot explain are outliers
+        res.obs[i] = (pid[keep], xy[keep])
+        errors.append(e[keep])
 
     # Place every frame outside the model by absolute pose from matches to the nearest model frames.
     model_keys = sorted(model_frames)
@@ -661,9 +670,10 @@ def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, opt
         T[:3, :4] = out_pose["cam_from_world"].matrix()
         xy = kp[idx][inl] - 0.5
         e = _reprojection_errors(K, T, p3[inl], xy)
+        keep = e <= options.abs_pose_max_error_px
         res.poses[i] = T
-        res.obs[i] = (pid[inl], xy)
-        errors.append(e)
+        res.obs[i] = (pid[inl][keep], xy[keep])
+        errors.append(e[keep])
 
     counts = [len(res.obs[i][0]) for i in res.poses]
     weak = [i for i in res.poses if len(res.obs[i][0]) < options.min_points_per_frame]
@@ -840,6 +850,7 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
         motion = np.array([_median_motion(scratch, oc0, i, i + 1) for i in range(n - 1)])
 
         results: list[_Result] = []
+        comparisons: list[tuple[str, str, float, float]] = []
         accepted: tuple[_Result, _Result, float, float] | None = None
         with progress.stage("cameras: solve", total=len(options.attempts)) as tick:
             for attempt in options.attempts:
@@ -853,6 +864,7 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
                         continue
                     frel = abs(res.report.focal - other.report.focal) / max(res.report.focal, other.report.focal)
                     prel = _path_agreement(other, res)
+                    comparisons.append((other.report.name, res.report.name, frel, prel))
                     if frel <= options.focal_agreement and prel <= options.path_agreement:
                         accepted = (other, res, frel, prel)
                         break
@@ -861,7 +873,7 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
         reports = tuple(r.report for r in results)
         # A homography explaining the wide-gap matches means rotation only, whatever the mapper made of it.
         if accepted is None or parallax.homography_residual_px < options.rotation_residual_px:
-            raise _failure(results, parallax, options, n)
+            raise _failure(results, parallax, options, n, comparisons)
         a, b, frel, prel = accepted
         best = max((a, b), key=lambda r: (r.report.n_registered, -r.report.mean_reprojection_error_px))
         other = b if best is a else a
@@ -887,7 +899,8 @@ def _median_motion(scratch: _Scratch, oc: tuple[int, bool], a: int, b: int) -> f
     return float(np.median(np.linalg.norm(d, axis=1)))
 
 
-def _failure(results: list[_Result], parallax: ParallaxCheck, options: SolveOptions, n: int) -> McfxError:
+def _failure(results: list[_Result], parallax: ParallaxCheck, options: SolveOptions, n: int,
+             comparisons: list[tuple[str, str, float, float]] = ()) -> McfxError:
     """The honest error for a clip without a trusted solve, with the numbers that led to it.
 
     Low parallax (NoParallaxError) when the evidence says so: a plausible solve with too small a
@@ -906,7 +919,8 @@ def _failure(results: list[_Result], parallax: ParallaxCheck, options: SolveOpti
         evidence.append(f"median triangulation angle {angle:.1f} deg (need >= {options.min_tri_angle_deg:g})")
     if parallax.homography_residual_px < options.rotation_residual_px:
         evidence.append(f"one homography explains the matches across {max(parallax.gaps)} frames to "
-                        f"{parallax.homography_residual_px:.2f} px (a rotating camera)")
+                        f"{parallax.homography_residual_px:.2f} px (need >= {options.rotation_residual_px:g}: "
+                        f"the camera rotates, or the scene is too distant or flat for parallax)")
     if bad_intrinsics and not plausible:
         evidence.append("the solves that register frames need implausible lens parameters ("
                         + ", ".join(f"|k1| {abs(r.k1):.2f}, focal {r.focal:.0f} px" for r in bad_intrinsics) + ")")
@@ -918,9 +932,12 @@ def _failure(results: list[_Result], parallax: ParallaxCheck, options: SolveOpti
     else:
         missing = sorted(set(range(n)) - set(best.poses))
         passed = [r for r in reports if r.passed]
-        if passed:
-            why = "attempts with different settings disagree (focal " + \
-                  ", ".join(f"{r.focal:.0f}" for r in passed) + " px), so no single solve can be trusted"
+        if len(passed) >= 2:
+            why = "attempts with different settings disagree (" + ", ".join(
+                f"{a} vs {b}: focal {fr:.1%}, path {pr:.1%}" for a, b, fr, pr in comparisons) + \
+                f"; allowed {options.focal_agreement:.0%} / {options.path_agreement:.0%}), so no single solve can be trusted"
+        elif passed:
+            why = f"only one attempt ({passed[0].name}) passed its checks and no other setting confirmed it"
         else:
             why = "likely too little texture, strong motion blur, a cut, or moving objects dominating the view"
         err = McfxError(

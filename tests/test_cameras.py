@@ -157,12 +157,12 @@ def test_real_clip_lucia_subset():
     assert solve.registered.mean() >= 0.9
     d = solve.diagnostics
     assert d.agreement["focal_rel"] <= 0.1 and d.agreement["path_rel"] <= 0.03
-    assert d.median_tri_angle_deg >= 4.0 and abs(d.k1) < 0.3
+    assert d.median_tri_angle_deg >= SolveOptions().min_tri_angle_deg and abs(d.k1) < 0.3
 
 
 def test_pure_rotation_gives_no_parallax():
     clip = cached_clip(dataclasses.replace(SMALL_SYNTH_CONFIG, camera_motion="rotation"))
-    with pytest.raises(NoParallaxError, match="translates too little.*rotating camera") as info:
+    with pytest.raises(NoParallaxError, match="translates too little.*homography explains") as info:
         solve_cameras(clip.frames, clip.person_ids > 0, fps=clip.fps)
     assert len(info.value.attempts) == len(SolveOptions().attempts)  # it tried, then refused honestly
 
