@@ -268,7 +268,7 @@ def test_synthetic_clip_with_walkers_beats_baselines(small_synth_clip):
     m = clip_metrics(ours, gts, hms)
     near = clip_metrics(NearestFillEngine().predict(frames), gts, hms)
     inp = clip_metrics(InpaintEngine().predict(frames), gts, hms)
-    # measured (seed 0): ours si-hum 0.155 / si-inter 0.150 / si-env 0.055 / RMSE 0.23; baselines 0.58-0.59 /
+    # measured (seed 0): ours si-hum 0.155 / si-inter 0.150 / si-env 0.058 / RMSE 0.24; baselines 0.58-0.59 /
     # 0.60-0.61 / 0.070-0.075 / 0.84-0.86. Margins: 2.5x better on people, not worse on the environment.
     assert m.si_hum < min(near.si_hum, inp.si_hum) / 2.5
     assert m.si_inter < min(near.si_inter, inp.si_inter) / 2.5

@@ -203,12 +203,14 @@ def wls_complete(
     coarse: int = 4,
     tol: float = 1e-4,
     max_iter: int = 500,
+    start: np.ndarray | None = None,
 ) -> np.ndarray:
     """Edge-aware weighted least squares: argmin_x sum w (x - y)^2 + smoothness * sum a_pq (x_p - x_q)^2.
 
     log_data: (H, W) y (any value where weights == 0); weights: (H, W) >= 0, not all zero;
     image: (H, W, 3) uint8 guide; labels: (H, W) int, edges between different labels get affinity * cut.
-    Coarse-to-fine: exact solve at 1/coarse resolution, then Jacobi-preconditioned CG at full resolution.
+    Coarse-to-fine: exact solve at 1/coarse resolution, then Jacobi-preconditioned CG at full resolution;
+    start: (H, W) a previous solution to start CG from instead (skips the coarse level).
     Returns x (H, W) float64.
     """
     h, w = weights.shape
@@ -217,7 +219,7 @@ def wls_complete(
     if not (wts > 0).any():
         raise ValueError("wls_complete needs at least one pixel with positive weight")
     x0 = None
-    if coarse > 1 and min(h, w) >= 8 * coarse:
+    if start is None and coarse > 1 and min(h, w) >= 8 * coarse:
         hc, wc = h // coarse, w // coarse
         crop = (slice(0, hc * coarse), slice(0, wc * coarse))
         blk = lambda a: a[crop].reshape(hc, coarse, wc, coarse).sum(axis=(1, 3))  # noqa: E731
@@ -235,7 +237,7 @@ def wls_complete(
     ax, ay = _edge_weights(image, labels, sigma, cut)
     A = _system(wts, ax, ay, smoothness)
     b = (wts * y).ravel()
-    x0 = _label_aware_start(y, wts, labels, x0, band=2 * max(coarse, 1))
+    x0 = start.ravel() if start is not None else _label_aware_start(y, wts, labels, x0, band=2 * max(coarse, 1))
     # Symmetric Jacobi scaling, so the stopping test is relative to each pixel's own coupling: weakly
     # connected regions (a thin gap between legs, lost at the coarse level) must converge too.
     s = 1.0 / np.sqrt(A.diagonal())
@@ -316,6 +318,7 @@ class GeometricParams:
     enclosed_floor_weight: float = 0.1  # floor-plane prior in env holes that touch no env data
     min_confidence: float = 0.05  # D_pp pixels below this confidence are ignored
     ring: float = 0.03  # width of the dropped ring around people, fraction of the long image side (halos + cover)
+    ring_readmit: float = 0.2  # ring D_pp within this (log) of the first solve's fill is used in a second one
     person_weight: float = 4.0  # data weight of the person prior
     sparse_weight: float = 0.5  # data weight of projected SfM points on pixels without D_pp
     static_cep: float = 0.7  # median C_ep on a person above which they count as static ...
@@ -529,7 +532,19 @@ class GeometricEngine:
         if not (wts > 0).any():
             return np.full((h, w), fallback_depth(f), np.float32), report
         # people are their own regions for the smoothness term; the environment is label 0
-        x = wls_complete(y, wts, f.image, labels, smoothness=p.smoothness, sigma=p.sigma, cut=p.cut, coarse=p.coarse)
+        solve = lambda yy, ww, start=None: wls_complete(  # noqa: E731
+            yy, ww, f.image, labels, smoothness=p.smoothness, sigma=p.sigma, cut=p.cut, coarse=p.coarse, start=start
+        )
+        x = solve(y, wts)
+        # Two passes for the ring around people: real D_pp there is often wrong (halos, background the walker
+        # covers in the source frames), but where it agrees with the fill from outside it is worth keeping.
+        ring_data = has & near_people & ~human & (conf >= p.min_confidence) & (wts == 0)
+        if p.ring_readmit > 0 and ring_data.any():
+            agree = ring_data & (np.abs(np.log(np.where(ring_data, dpp, 1.0)) - x) < p.ring_readmit)
+            if agree.any():
+                y = np.where(agree, np.log(np.where(agree, dpp, 1.0)), y)
+                wts = np.where(agree, np.maximum(conf, p.min_confidence), wts)
+                x = solve(y, wts, start=x)
         depth = np.exp(np.clip(x, -30, 30)).astype(np.float32)
         return np.maximum(depth, np.finfo(np.float32).tiny), report
 
