@@ -42,7 +42,7 @@ from mcfx.progress import Progress
 log = logging.getLogger(__name__)
 
 INVALID_ID = np.iinfo(np.uint64).max  # pycolmap's INVALID_POINT3D_ID
-SOLVER_VERSION = 2  # bump when the solve changes its results (invalidates cached cameras)
+SOLVER_VERSION = 3  # bump when the solve changes its results (invalidates cached cameras)
 CAMERAS_JSON, SPARSE_NPZ = "cameras.json", "sparse.npz"
 
 
@@ -63,16 +63,19 @@ class Attempt:
     quadratic_pairs: bool = True   # also match keyframes 2, 4, 8, ... keyframes apart (long tracks, wide angles)
 
 
-# Cheap, different settings first: two that pass and agree end the search. Mapping with k1 held at 0
-# (a pinhole camera, what every later stage uses) is the default: on real pans a free k1 sometimes ran
-# off to nonsense (|k1| up to 21 on lucia) depending on nothing more than image order. One attempt
-# self-calibrates k1 (SIMPLE_RADIAL) and is refitted as pinhole. first_octave=-1 (more features) was
-# tried too: ~4x the extraction time, and it did not rescue the clips that failed here.
+# Cheap, different settings first: two that pass and agree end the search. Self-calibrated k1
+# (SIMPLE_RADIAL, then refitted as pinhole) first: with k1 held at 0 the mapper drifted to a degenerate
+# narrow-angle solution on distorted footage (lucia: focal ~1000 px, 2.4 deg) -- but a free k1 can also
+# run off to nonsense (|k1| 1-21 on lucia, depending on image order), so pinhole attempts follow.
+# first_octave=-1 (more features) was tried: ~4x the extraction time, and it rescued no clip here.
 DEFAULT_ATTEMPTS: tuple[Attempt, ...] = (
-    Attempt("base"),
-    Attempt("fov60-dense", keyframe_motion_px=10.0, max_keyframe_gap=3, keyframe_neighbours=6, focal_factor=0.87),
-    Attempt("radial", keyframe_motion_px=12.0, max_keyframe_gap=4, keyframe_neighbours=6, refine_k1=True),
-    Attempt("no-masks-wide", keyframe_motion_px=20.0, max_keyframe_gap=5, keyframe_neighbours=5, use_masks=False),
+    Attempt("base", refine_k1=True),
+    Attempt("fov60-dense", keyframe_motion_px=10.0, max_keyframe_gap=3, keyframe_neighbours=6, focal_factor=0.87,
+            refine_k1=True),
+    Attempt("no-masks", keyframe_motion_px=12.0, max_keyframe_gap=4, keyframe_neighbours=6, use_masks=False,
+            refine_k1=True),
+    Attempt("pinhole"),
+    Attempt("pinhole-wide", keyframe_motion_px=20.0, max_keyframe_gap=5, keyframe_neighbours=5, focal_factor=0.87),
 )
 
 
