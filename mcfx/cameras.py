@@ -42,7 +42,7 @@ from mcfx.progress import Progress
 log = logging.getLogger(__name__)
 
 INVALID_ID = np.iinfo(np.uint64).max  # pycolmap's INVALID_POINT3D_ID
-SOLVER_VERSION = 3  # bump when the solve changes its results (invalidates cached cameras)
+SOLVER_VERSION = 4  # bump when the solve changes its results (invalidates cached cameras)
 CAMERAS_JSON, SPARSE_NPZ = "cameras.json", "sparse.npz"
 
 
@@ -74,6 +74,7 @@ DEFAULT_ATTEMPTS: tuple[Attempt, ...] = (
             refine_k1=True),
     Attempt("no-masks", keyframe_motion_px=12.0, max_keyframe_gap=4, keyframe_neighbours=6, use_masks=False,
             refine_k1=True),
+    Attempt("radial-wide", keyframe_motion_px=20.0, max_keyframe_gap=5, keyframe_neighbours=6, refine_k1=True),
     Attempt("pinhole"),
     Attempt("pinhole-wide", keyframe_motion_px=20.0, max_keyframe_gap=5, keyframe_neighbours=5, focal_factor=0.87),
 )
