@@ -42,7 +42,7 @@ from mcfx.progress import Progress
 log = logging.getLogger(__name__)
 
 INVALID_ID = np.iinfo(np.uint64).max  # pycolmap's INVALID_POINT3D_ID
-SOLVER_VERSION = 4  # bump when the solve changes its results (invalidates cached cameras)
+SOLVER_VERSION = 5  # bump when the solve changes its results (invalidates cached cameras)
 CAMERAS_JSON, SPARSE_NPZ = "cameras.json", "sparse.npz"
 
 
@@ -60,23 +60,25 @@ class Attempt:
     focal_factor: float = 1.2      # initial focal = factor * max(W, H) (1.2 is COLMAP's; 0.87 = 60 deg FOV)
     use_masks: bool = True         # leave person pixels out of the features (when masks are given)
     refine_k1: bool = False        # let the mapper refine SIMPLE_RADIAL's k1 (else held at 0: pinhole)
+    map_focal: bool = False        # refine the focal length during mapping (else fixed until the final refit)
     quadratic_pairs: bool = True   # also match keyframes 2, 4, 8, ... keyframes apart (long tracks, wide angles)
 
 
-# Cheap, different settings first: two that pass and agree end the search. Self-calibrated k1
-# (SIMPLE_RADIAL, then refitted as pinhole) first: with k1 held at 0 the mapper drifted to a degenerate
-# narrow-angle solution on distorted footage (lucia: focal ~1000 px, 2.4 deg) -- but a free k1 can also
-# run off to nonsense (|k1| 1-21 on lucia, depending on image order), so pinhole attempts follow.
+# Cheap, different settings first: two that pass and agree end the search. The mapper works with a
+# pinhole camera of *fixed* focal length (the initial guess); the final refit then estimates the focal.
+# Letting the mapper refine focal (and k1) on real pans drifted to a degenerate narrow-angle solution
+# whose points were all filtered away (lucia: focal ~1050 px, |k1| up to 21, "no model"); with the
+# focal fixed during mapping, starts of 445 and 614 px both refit to 698-707 px there. So agreement
+# between attempts with different initial focals says the data, not the prior, set the focal length.
+# One attempt self-calibrates focal and k1 (SIMPLE_RADIAL) as a different kind of evidence.
 # first_octave=-1 (more features) was tried: ~4x the extraction time, and it rescued no clip here.
 DEFAULT_ATTEMPTS: tuple[Attempt, ...] = (
-    Attempt("base", refine_k1=True),
-    Attempt("fov60-dense", keyframe_motion_px=10.0, max_keyframe_gap=3, keyframe_neighbours=6, focal_factor=0.87,
+    Attempt("base"),
+    Attempt("fov60-dense", keyframe_motion_px=10.0, max_keyframe_gap=3, keyframe_neighbours=6, focal_factor=0.87),
+    Attempt("fov60-wide", keyframe_motion_px=20.0, max_keyframe_gap=5, keyframe_neighbours=5, focal_factor=0.87),
+    Attempt("no-masks", keyframe_motion_px=12.0, max_keyframe_gap=4, keyframe_neighbours=6, use_masks=False),
+    Attempt("radial", keyframe_motion_px=12.0, max_keyframe_gap=4, keyframe_neighbours=6, map_focal=True,
             refine_k1=True),
-    Attempt("no-masks", keyframe_motion_px=12.0, max_keyframe_gap=4, keyframe_neighbours=6, use_masks=False,
-            refine_k1=True),
-    Attempt("radial-wide", keyframe_motion_px=20.0, max_keyframe_gap=5, keyframe_neighbours=6, refine_k1=True),
-    Attempt("pinhole"),
-    Attempt("pinhole-wide", keyframe_motion_px=20.0, max_keyframe_gap=5, keyframe_neighbours=5, focal_factor=0.87),
 )
 
 
@@ -558,10 +560,12 @@ def _mapper_options(attempt: Attempt, options: SolveOptions, n_keyframes: int):
     opts.mapper.random_seed = options.seed
     opts.triangulation.random_seed = options.seed
     opts.min_model_size = max(3, min(10, n_keyframes // 3))
-    opts.multiple_models = True
+    opts.multiple_models = False  # extra models are not used, and discarding failed ones stripped the kept one's points (pycolmap 4.2.1)
     opts.extract_colors = True
     opts.image_names = []  # set by caller
     opts.ba_refine_extra_params = attempt.refine_k1
+    opts.ba_refine_focal_length = attempt.map_focal
+    opts.mapper.abs_pose_refine_focal_length = attempt.map_focal
     opts.mapper.abs_pose_refine_extra_params = attempt.refine_k1
     return opts
 
