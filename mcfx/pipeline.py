@@ -216,11 +216,14 @@ def stage_exports(ws: Workspace, kinds: Sequence[str], progress: Progress) -> di
 # ------------------------------------------------------------------------------------------ engines
 
 
-def choose_engine(options: DepthOptions, have_parallax: bool, progress: Progress):
-    """The depth engine and the parameters that identify its results (for the cache key)."""
+def choose_engine(options: DepthOptions, have_parallax: bool):
+    """The depth engine and the parameters that identify its results (for the cache key).
+
+    Engines get a silent progress reporter: the depth stage itself shows per-frame progress.
+    """
     from mcfx.engines import checkpoints
 
-    progress = Progress(quiet=True)  # the depth stage shows per-frame progress; engines stay silent inside
+    progress = Progress(quiet=True)
     wanted = options.engine
     if not have_parallax:
         path = options.weights or checkpoints.find_installed(3)
@@ -304,7 +307,15 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
             have_parallax = False
             solve = None
         progress.timings["cameras"] = time.perf_counter() - t0
-        engine, engine_params = choose_engine(options, have_parallax, progress)
+        engine, engine_params = choose_engine(options, have_parallax)
+        if engine_params["engine"] == "geometric" and solve is not None:
+            from mcfx.engines.weight_free import floor_from_points
+
+            # one floor for the whole clip, so people's ground-contact depth cannot jump between batches
+            floor = floor_from_points(solve.points3d, solve.cameras)
+            if floor is not None:
+                engine.floor_plane = floor
+                engine_params["floor"] = [*np.round(floor.normal, 6).tolist(), round(float(floor.offset), 6)]
         if have_parallax:
             t0 = time.perf_counter()
             stage_pairs(ws, solve, options, progress)
