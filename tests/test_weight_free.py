@@ -8,7 +8,7 @@ from scipy import ndimage
 
 from mcfx.engines.base import FrameInputs
 from mcfx.engines.baselines import InpaintEngine, NearestFillEngine, inpaint_log_depth, nearest_valid_fill
-from mcfx.engines.weight_free import GeometricEngine, Plane, fit_floor_plane, wls_complete
+from mcfx.engines.weight_free import GeometricEngine, GeometricParams, Plane, fit_floor_plane, wls_complete
 from mcfx.geometry import Camera
 from mcfx.metrics import clip_metrics
 
@@ -296,3 +296,21 @@ def test_uint8_people_mask_is_accepted():
     f8 = dataclasses.replace(f, human_mask=(f.human_mask * 255).astype(np.uint8))
     a, b = GeometricEngine().predict([f])[0], GeometricEngine().predict([f8])[0]
     np.testing.assert_allclose(a, b, rtol=1e-5)
+
+
+def test_height_of_standing_people_places_people_with_feet_cut_off():
+    cam = _camera(144, 256, pitch_deg=0.0)  # level camera: the floor is in view from 4.8 m on
+    tall = -0.5  # 2.0 tall: the head is well above the camera (height 1.5), so the head ray is informative
+    f_seen, gt_seen, ids_seen = _frame(cam, [(-1.0, 6.0, tall)], seed=1)  # feet visible: gives the height
+    f_cut, gt_cut, ids_cut = _frame(cam, [(0.3, 4.0, tall)], seed=2, box=False)  # feet below, head in view
+    hm = ids_cut > 0
+    errors = {}
+    for use in (False, True):
+        eng = GeometricEngine(GeometricParams(height_prior=use))
+        out = eng.predict([f_seen, f_cut])
+        assert eng.last_priors[1][0].kind == "border"
+        errors[use] = abs(float(np.median(np.log(out[1][hm] / gt_cut[hm]))))
+        if use:
+            assert eng.last_person_height == pytest.approx(2.0, rel=0.05)
+    # measured: bottom-row floor bound alone 0.18 too far (log), blended with the height estimate 0.07
+    assert errors[True] < 0.6 * errors[False]

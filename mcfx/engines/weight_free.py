@@ -263,6 +263,25 @@ class PersonPrior:
     pixels: int
     kind: str  # "contact", "static", "occluded_object", "occluded_person", "border", "nearest_env", "none"
     depth: float  # depth at the contact/anchor pixel (median D_pp for "static", 0 for "none")
+    height: float = float("nan")  # height above the floor of the top pixel, for "contact" people
+
+
+def _contact_from_height(
+    K: np.ndarray, floor_c: Plane, u: float, v: float, height: float, z_max: float
+) -> np.ndarray | None:
+    """Ground contact (3,) (camera coords) of an upright person whose top pixel (u, v) is `height` above the
+    floor, or None where that is ill-conditioned (head ray nearly parallel to the floor, head near camera
+    height) or beyond z_max (the floor at the image's bottom row, an upper bound)."""
+    r = _rays(K, np.array([u]), np.array([v]))[0]
+    rise = float(r @ floor_c.normal)  # height gained per unit of depth along the head ray
+    above = height - floor_c.offset  # head height minus camera height
+    if abs(rise) < 0.05 or abs(above) < 0.15 * floor_c.offset or rise * above <= 0:
+        return None
+    head = r * (above / rise)
+    contact = head - height * floor_c.normal
+    if not (0 < contact[2] <= z_max):
+        return None
+    return contact
 
 
 def _static_agrees(kind: str, z_parallax: float, z_anchor: float, tolerance: float) -> bool:
@@ -324,6 +343,8 @@ class GeometricParams:
     static_cep: float = 0.7  # median C_ep on a person above which they count as static ...
     static_coverage: float = 0.5  # ... if this fraction of their pixels has D_pp
     static_agreement: float = 0.25  # ... and that D_pp is within this of the ground-contact depth (if seen)
+    height_prior: bool = True  # feet below the image: use the height of people seen standing in the batch
+    height_blend: float = 0.5  # log-depth weight of that height estimate against the bottom-row floor bound
     occluder_tolerance: float = 0.1  # environment below the feet this much closer than the floor = occluder
     min_person_pixels: int = 30
     floor_tilt_deg: float = 35.0
@@ -351,6 +372,7 @@ class GeometricEngine:
         self.progress = progress or Progress(quiet=True)
         self.last_priors: list[list[PersonPrior]] = []
         self.last_floor: Plane | None = None
+        self.last_person_height: float | None = None
 
     # ---- floor
     def fit_floor(self, frames: Sequence[FrameInputs], samples_per_frame: int = 2000, seed: int = 0) -> Plane | None:
@@ -390,7 +412,8 @@ class GeometricEngine:
 
     # ---- people
     def _person_priors(
-        self, f: FrameInputs, floor: Plane | None, env_valid: np.ndarray, ring_px: int
+        self, f: FrameInputs, floor: Plane | None, env_valid: np.ndarray, ring_px: int,
+        person_height: float | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[PersonPrior]]:
         """Prior log depth (H, W), its weight (H, W), instance labels (H, W), one PersonPrior per instance."""
         p = self.params
@@ -452,9 +475,22 @@ class GeometricEngine:
                             kind, z_anchor = "occluded_object", z_below
                     if kind == "none":
                         kind, z_anchor = "contact", z_floor
+            contact = None
             if kind == "border" and floor_c is not None:
                 # feet below the frame: the floor at the bottom row is an upper bound on the contact depth
                 z_anchor = float(_ray_plane_depth(_rays(K, np.array([u_c]), np.array([h - 0.5])), floor_c)[0])
+                top = int(ys.min())
+                if person_height is not None and top > 0 and np.isfinite(z_anchor):
+                    # the head is in view: a person as tall as those whose feet were seen in this batch
+                    u_t = float(np.median(xs[ys <= top + 1]))
+                    contact = _contact_from_height(K, floor_c, u_t, top - 0.5, person_height, z_anchor)
+                    if contact is not None:
+                        # the height of one instance is uncertain (a component can hold several people):
+                        # settle between it and the bound, in log depth
+                        z_h = float(contact[2])
+                        z_mix = float(np.exp((1 - p.height_blend) * np.log(z_anchor) + p.height_blend * np.log(z_h)))
+                        contact = contact * (z_mix / z_h)
+                        z_anchor = z_mix
             if kind == "occluded_person":
                 front = [anchored[j] for j in np.unique(below_lab) if j != 0 and j != k and j in anchored]
                 z_anchor = max(front) if front else z_below
@@ -474,31 +510,61 @@ class GeometricEngine:
                 else:
                     report.append(PersonPrior(k, len(ys), "none", 0.0))
                     continue
+            height = float("nan")
             if floor_c is not None:
-                contact = _rays(K, np.array([u_c]), np.array([bottom + 0.5]))[0] * z_anchor
+                if contact is None:
+                    contact = _rays(K, np.array([u_c]), np.array([bottom + 0.5]))[0] * z_anchor
                 z = _upright_plane_depth(K, contact, floor_c, xs.astype(float), ys.astype(float))
+                if kind == "contact":
+                    top = ys == ys.min()
+                    head = _rays(K, xs[top].astype(float), ys[top] - 0.5) * z[top][:, None]
+                    height = float(np.median(floor_c.distance(head)))
             else:  # no floor: a fronto-parallel plane at the anchor depth
                 z = np.full(len(ys), z_anchor)
             prior[ys, xs] = np.log(z)
             weight[ys, xs] = p.person_weight
             anchored[k] = float(z_anchor)
-            report.append(PersonPrior(k, len(ys), kind, float(z_anchor)))
+            report.append(PersonPrior(k, len(ys), kind, float(z_anchor), height))
         return prior, weight, labels, sorted(report, key=lambda r: r.label)
 
     # ---- one frame
-    def predict_frame(self, f: FrameInputs, floor: Plane | None) -> tuple[np.ndarray, list[PersonPrior]]:
-        """(H, W) float32 depth for one frame and the per-person decisions."""
+    def _environment(self, f: FrameInputs) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+        """(D_pp float64, C, has D_pp, usable environment D_pp (outside the ring), ring width px) for a frame."""
         p = self.params
         h, w = f.parallax_depth.shape
         dpp = f.parallax_depth.astype(np.float64)
         conf = np.clip(np.nan_to_num(f.confidence.astype(np.float64)), 0, 1)
         has = np.isfinite(dpp) & (dpp > 0)
-        human = f.human_mask.astype(bool)
         ring_px = max(1, int(round(p.ring * max(h, w))))
-        near_people = cv2.dilate(human.astype(np.uint8), np.ones((2 * ring_px + 1,) * 2, np.uint8)).astype(bool)
+        near_people = cv2.dilate(f.human_mask.astype(np.uint8), np.ones((2 * ring_px + 1,) * 2, np.uint8)).astype(bool)
         env_valid = has & ~near_people & (conf >= p.min_confidence)
+        return dpp, conf, has, env_valid, ring_px
 
-        prior, prior_w, labels, report = self._person_priors(f, floor, env_valid, ring_px)
+    def person_height(self, frames: Sequence[FrameInputs], floor: Plane | None) -> float | None:
+        """Median height above the floor of the people whose ground contact is seen in these frames."""
+        if floor is None:
+            return None
+        heights = []
+        for f in frames:
+            _, _, _, env_valid, ring_px = self._environment(f)
+            heights += [r.height for r in self._person_priors(f, floor, env_valid, ring_px)[3] if r.kind == "contact"]
+        heights = [x for x in heights if np.isfinite(x) and x > 0]
+        return float(np.median(heights)) if heights else None
+
+    def predict_frame(
+        self, f: FrameInputs, floor: Plane | None, person_height: float | None = None
+    ) -> tuple[np.ndarray, list[PersonPrior]]:
+        """(H, W) float32 depth for one frame and the per-person decisions.
+
+        person_height: typical height above the floor of people in the clip (see `person_height`), used
+        for people whose feet are below the image; None = use the bottom-row floor bound only."""
+        p = self.params
+        h, w = f.parallax_depth.shape
+        dpp, conf, has, env_valid, ring_px = self._environment(f)
+        human = f.human_mask.astype(bool)
+        near_people = cv2.dilate(human.astype(np.uint8), np.ones((2 * ring_px + 1,) * 2, np.uint8)).astype(bool)
+
+        prior, prior_w, labels, report = self._person_priors(f, floor, env_valid, ring_px, person_height)
         static = np.zeros((h, w), bool)
         for r in report:
             if r.kind == "static":
@@ -581,9 +647,11 @@ class GeometricEngine:
         self.last_floor = floor
         self.last_priors = []
         out = []
+        height = self.person_height(frames, floor) if self.params.height_prior else None
+        self.last_person_height = height
         with self.progress.stage("depth (geometric)", total=len(frames)) as tick:
             for f in frames:
-                d, rep = self.predict_frame(f, floor)
+                d, rep = self.predict_frame(f, floor, height)
                 out.append(d)
                 self.last_priors.append(rep)
                 tick.advance()
