@@ -11,7 +11,7 @@ stages can fuse several source frames; a frame without any valid candidate gets 
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 

@@ -57,6 +57,7 @@ def cameras_command(clip, workspace, fps, long_side, max_frames, n_candidates, q
            f"median triangulation angle {d.median_tri_angle_deg:.1f} deg" if d else ""),
         f"pairs: {len(chosen)} in {ws.path / 'pairs.json'}"
         + (f"; frames without a valid pair: {cameras.format_frame_ranges(unpaired)}" if unpaired else ""),
-        f"time {summary['seconds_total']:.1f} s",
+        f"time {summary['seconds_total']:.1f} s"
+        + (f" (solve cached from an earlier run of {d.seconds:.0f} s)" if d and d.seconds > summary["seconds_total"] else ""),
     ]
     emit(summary, as_json, lines)
