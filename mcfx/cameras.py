@@ -42,7 +42,7 @@ from mcfx.progress import Progress
 log = logging.getLogger(__name__)
 
 INVALID_ID = np.iinfo(np.uint64).max  # pycolmap's INVALID_POINT3D_ID
-SOLVER_VERSION = 5  # bump when the solve changes its results (invalidates cached cameras)
+SOLVER_VERSION = 6  # bump when the solve changes its results (invalidates cached cameras)
 CAMERAS_JSON, SPARSE_NPZ = "cameras.json", "sparse.npz"
 
 
@@ -867,8 +867,8 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
                 results.append(res)
                 tick.advance()
                 log.info("attempt %s: %s", attempt.name, res.report)
-                for other in results[:-1]:
-                    if not (res.report.passed and other.report.passed):
+                for other, other_attempt in zip(results[:-1], options.attempts):
+                    if not (res.report.passed and other.report.passed and _independent(attempt, other_attempt)):
                         continue
                     frel = abs(res.report.focal - other.report.focal) / max(res.report.focal, other.report.focal)
                     prel = _path_agreement(other, res)
@@ -897,6 +897,12 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
         return _to_solve(best, n, w, h, fps, diag)
     finally:
         shutil.rmtree(root, ignore_errors=True)
+
+
+def _independent(a: Attempt, b: Attempt) -> bool:
+    """Whether agreement between two attempts is evidence: they must not share the focal length they
+    map with (a focal the data does not determine stays near its starting value in both)."""
+    return a.map_focal or b.map_focal or abs(a.focal_factor - b.focal_factor) > 0.05
 
 
 def _median_motion(scratch: _Scratch, oc: tuple[int, bool], a: int, b: int) -> float:
@@ -940,7 +946,11 @@ def _failure(results: list[_Result], parallax: ParallaxCheck, options: SolveOpti
     else:
         missing = sorted(set(range(n)) - set(best.poses))
         passed = [r for r in reports if r.passed]
-        if len(passed) >= 2:
+        if len(passed) >= 2 and not comparisons:
+            why = (f"the attempts that passed ({', '.join(r.name for r in passed)}) all mapped with the same "
+                   "starting focal length, so their agreement is no evidence, and the attempts from other "
+                   "starts failed, so the focal length is unconfirmed")
+        elif len(passed) >= 2:
             why = "attempts with different settings disagree (" + ", ".join(
                 f"{a} vs {b}: focal {fr:.1%}, path {pr:.1%}" for a, b, fr, pr in comparisons) + \
                 f"; allowed {options.focal_agreement:.0%} / {options.path_agreement:.0%}), so no single solve can be trusted"
@@ -948,9 +958,10 @@ def _failure(results: list[_Result], parallax: ParallaxCheck, options: SolveOpti
             why = f"only one attempt ({passed[0].name}) passed its checks and no other setting confirmed it"
         else:
             why = "likely too little texture, strong motion blur, a cut, or moving objects dominating the view"
+        where = (f"frames {format_frame_ranges(missing)} did not register in the best attempt ({best.report.name})"
+                 if missing else f"every frame registered in attempt {best.report.name}, but")
         err = McfxError(
-            f"camera solve failed: frames {format_frame_ranges(missing) or 'none'} did not register in the best "
-            f"attempt ({best.report.name}); {why} [{summary}]",
+            f"camera solve failed: {where}; {why} [{summary}]",
             "try a steadier clip with more sideways camera motion, or pass person masks")
     err.attempts = tuple(reports)
     err.parallax = parallax
