@@ -958,10 +958,10 @@ def _failure(results: list[_Result], parallax: ParallaxCheck, options: SolveOpti
             why = f"only one attempt ({passed[0].name}) passed its checks and no other setting confirmed it"
         else:
             why = "likely too little texture, strong motion blur, a cut, or moving objects dominating the view"
-        where = (f"frames {format_frame_ranges(missing)} did not register in the best attempt ({best.report.name})"
-                 if missing else f"every frame registered in attempt {best.report.name}, but")
+        where = (f"frames {format_frame_ranges(missing)} did not register in the best attempt "
+                 f"({best.report.name}); " if missing else f"every frame registered in attempt {best.report.name}, but ")
         err = McfxError(
-            f"camera solve failed: {where}; {why} [{summary}]",
+            f"camera solve failed: {where}{why} [{summary}]",
             "try a steadier clip with more sideways camera motion, or pass person masks")
     err.attempts = tuple(reports)
     err.parallax = parallax
