@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mcfx.cameras import (CameraSolve, SolveOptions, _interpolate_pose, format_frame_ranges, keyframe_pairs,
-                          load_solve, save_solve, select_keyframes, solve_cameras)
+from mcfx.cameras import (DEFAULT_ATTEMPTS, Attempt, CameraSolve, SolveOptions, _independent, _interpolate_pose,
+                          format_frame_ranges, keyframe_pairs, load_solve, save_solve, select_keyframes,
+                          solve_cameras)
 from mcfx.errors import McfxError, NoParallaxError
 from mcfx.geometry import Camera, umeyama_similarity
 from mcfx.pairs import frames_without_pair, select_pairs
@@ -60,6 +61,14 @@ def test_keyframe_pairs_neighbours_and_quadratic():
     assert (0, 8) in pairs and (0, 16) in pairs and (0, 32) in pairs   # 4, 8, 16 keyframes apart
     assert all(a < b for a, b in pairs)
     assert (0, 8) not in keyframe_pairs(keys, neighbours=2, quadratic=False)
+
+
+def test_agreement_needs_different_focal_starts():
+    assert not _independent(Attempt("a"), Attempt("b", keyframe_motion_px=30.0))  # same 1.2 x start
+    assert _independent(Attempt("a"), Attempt("b", focal_factor=0.87))
+    assert _independent(Attempt("a"), Attempt("b", map_focal=True, refine_k1=True))
+    # the default attempts offer independent pairs early (the first two already differ)
+    assert _independent(DEFAULT_ATTEMPTS[0], DEFAULT_ATTEMPTS[1])
 
 
 def test_format_frame_ranges():
