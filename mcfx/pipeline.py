@@ -130,7 +130,7 @@ def stage_depth(ws: Workspace, frames: np.ndarray, cameras_: Sequence[Camera], p
     stage.begin(force=options.force)
     h, w = frames.shape[1:3]
     todo = [i for i in range(ws.n_frames) if not ws.depth_path(i).exists()]
-    with progress.stage(f"depth ({engine.name})", total=len(todo)) as tick:
+    with progress.stage(f"depth: {engine.name}", total=len(todo)) as tick:
         for start in range(0, len(todo), batch):
             inputs = []
             for i in todo[start:start + batch]:

@@ -62,7 +62,7 @@ def _image_files(folder: Path) -> list[Path]:
 
 
 def probe(path: str | os.PathLike, fps: float | None = None) -> VideoInfo:
-    """Inspect a clip without decoding it all (image folders: `fps` defaults to 24).
+    """Inspect a clip without decoding it all. `fps` applies to image folders (default 24), not videos.
 
     Raises McfxError for a missing path, a file that is not a video, or a clip with no frames.
     """
@@ -89,7 +89,8 @@ def probe(path: str | os.PathLike, fps: float | None = None) -> VideoInfo:
     if rotation in (90, 270):
         width, height = height, width
     rate = re.search(r"([\d.]+) fps", text) or re.search(r"([\d.]+) tbr", text)
-    src_fps = float(fps or (float(rate.group(1)) if rate else 0.0))
+    # a video's own frame rate wins: `fps` is for image folders (and streams that carry none)
+    src_fps = float(rate.group(1)) if rate else float(fps or 0.0)
     if src_fps <= 0:
         raise McfxError(f"{path} has no frame rate", "pass --fps")
     n_frames = count_frames(path)

@@ -108,3 +108,8 @@ def test_bad_input_gives_clear_error(tmp_path, make):
     with pytest.raises(McfxError) as err:
         probe(path)
     assert "\n" not in err.value.one_line()
+
+
+def test_fps_option_does_not_override_a_videos_own_rate(tmp_path):
+    clip = _make_clip(tmp_path / "a.mp4", fps=30, seconds=0.4, audio=False)
+    assert probe(clip, fps=24).fps == pytest.approx(30)
