@@ -97,20 +97,70 @@ def stage_cameras(ws: Workspace, frames: np.ndarray, masks: np.ndarray | None, o
     return solve
 
 
-def stage_pairs(ws: Workspace, solve, options: DepthOptions, progress: Progress) -> dict[int, list[int]]:
-    """Keyframe pairs -> pairs.json; returns ref -> [src, ...] (best first)."""
+def stage_pairs(ws: Workspace, solve, options: DepthOptions, progress: Progress) -> list:
+    """Keyframe pairs -> pairs.json; returns the FramePairs (best first per reference frame)."""
     from mcfx import pairs
 
     stage = ws.stage("pairs", {"n_sources": options.n_sources}, depends_on=["cameras"], outputs=["pairs.json"])
-    if not (stage.done and not options.force):
-        stage.begin(force=options.force)
-        chosen = pairs.select_pairs(solve, n_candidates=options.n_sources)
-        pairs.save_pairs(ws.path / "pairs.json", chosen)
-        stage.finish({"pairs": len(chosen), "frames_with_pairs": len({p.ref for p in chosen})})
-    sources: dict[int, list[int]] = {}
-    for p in ws.load_pairs():
-        sources.setdefault(int(p["ref"]), []).append(int(p["src"]))
-    return sources
+    if stage.done and not options.force:
+        return pairs.load_pairs(ws.path / "pairs.json")
+    stage.begin(force=options.force)
+    chosen = pairs.select_pairs(solve, n_candidates=options.n_sources)
+    pairs.save_pairs(ws.path / "pairs.json", chosen)
+    stage.finish({"pairs": len(chosen), "frames_with_pairs": len({p.ref for p in chosen})})
+    return chosen
+
+
+def stage_people(ws: Workspace, options: DepthOptions, progress: Progress, with_motion: bool,
+                 stage_name: str) -> np.ndarray | None:
+    """People masks from the sources available -> people/; (N, H, W) bool, or None when no source can run.
+
+    The first pass (before the camera solve, so person pixels give no SfM features) uses the learned
+    detector and user mattes; the final pass adds the motion source, which reads the parallax stage's C_ep.
+    """
+    from mcfx.people.learned import learned_available
+    from mcfx.people.stage import run_workspace_stage
+
+    sources = ("learned",) if options.learned_people and learned_available() else ()
+    if with_motion:
+        sources += ("motion",)
+    if not sources and options.mattes is None:
+        if options.learned_people:
+            progress.message("people: no person detector installed (install mediapipe, see docs/people.md) "
+                             "and no --mattes: people get no special treatment")
+        return None
+    t0 = time.perf_counter()
+    run_workspace_stage(ws, mattes=options.mattes, sources=sources, force=options.force, progress=progress,
+                        stage_name=stage_name)
+    progress.timings[stage_name] = time.perf_counter() - t0
+    return np.stack([ws.load_people_mask(i) for i in range(ws.n_frames)])
+
+
+def solve_and_pair(ws: Workspace, options: DepthOptions, progress: Progress):
+    """decode -> people (first pass) -> cameras -> pairs. Returns (CameraSolve, [FramePair]).
+
+    Raises NoParallaxError / McfxError when the camera cannot be solved (the cameras module's verdict).
+    """
+    t0 = time.perf_counter()
+    frames = ws.frames()
+    progress.timings["decode"] = time.perf_counter() - t0
+    masks = stage_people(ws, options, progress, with_motion=False, stage_name="people_initial")
+    t0 = time.perf_counter()
+    try:
+        solve = stage_cameras(ws, np.asarray(frames), masks, options, progress)
+    finally:
+        progress.timings["cameras"] = time.perf_counter() - t0
+    return solve, stage_pairs(ws, solve, options, progress)
+
+
+def run_cameras(clip: str | Path, out: str | Path | None = None, options: DepthOptions = DepthOptions(),
+                progress: Progress | None = None):
+    """`mcfx cameras`: the workspace, its CameraSolve and keyframe pairs (each stage cached)."""
+    progress = progress or Progress(quiet=True)
+    ws = Workspace.open(clip, out, fps=options.fps, long_side=options.long_side, max_frames=options.max_frames)
+    with ws.lock():
+        solve, chosen = solve_and_pair(ws, options, progress)
+    return ws, solve, chosen
 
 
 def stage_depth(ws: Workspace, frames: np.ndarray, cameras_: Sequence[Camera], people_masks: np.ndarray,
@@ -276,49 +326,34 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
     Raises NoParallaxError when the camera barely moves and no single-view checkpoint is installed.
     """
     from mcfx import parallax
+    from mcfx.engines import checkpoints
     from mcfx.engines.temporal import temporal_consistency
-    from mcfx.people.stage import load_keypoint_maps, run_workspace_stage as run_people_stage
+    from mcfx.people.stage import load_keypoint_maps
 
     progress = progress or Progress(quiet=True)
     started = time.perf_counter()
     ws = Workspace.open(clip, out, fps=options.fps, long_side=options.long_side, max_frames=options.max_frames)
     with ws.lock():
-        t0 = time.perf_counter()
         frames = ws.frames()
-        progress.timings["decode"] = time.perf_counter() - t0
-        sources = ("learned",) if options.learned_people else ()
-        if options.mattes is None and not sources:
-            sources = ()
-        masks = None
-        if options.mattes is not None or options.learned_people:
-            t0 = time.perf_counter()
-            run_people_stage(ws, mattes=options.mattes, sources=sources, force=options.force,
-                             progress=progress, stage_name="people_initial")
-            masks = np.stack([ws.load_people_mask(i) for i in range(ws.n_frames)])
-            progress.timings["people_initial"] = time.perf_counter() - t0
         verdict = "solved"
         have_parallax = True
-        t0 = time.perf_counter()
         try:
-            solve = stage_cameras(ws, np.asarray(frames), masks, options, progress)
+            solve, _ = solve_and_pair(ws, options, progress)
         except NoParallaxError as err:
+            if options.weights is None and checkpoints.find_installed(3) is None:
+                raise NoParallaxError(err.problem, (err.hint + "; " if err.hint else "") +
+                                      "or install the single-view checkpoint to get depth anyway: "
+                                      "mcfx weights install best_depth_Ours_Bilinear_inc_3_net_G.pth") from None
             verdict = f"no parallax: {err.problem}"
-            progress.message(f"cameras: {err.problem}; falling back to the single-view network if installed")
+            progress.message(f"cameras: {err.problem}; using the single-view network instead")
             have_parallax = False
             solve = None
-        progress.timings["cameras"] = time.perf_counter() - t0
         engine, engine_params = choose_engine(options, have_parallax)
-        if engine_params["engine"] == "geometric" and solve is not None:
-            from mcfx.engines.weight_free import floor_from_points
-
-            # one floor for the whole clip, so people's ground-contact depth cannot jump between batches
-            floor = floor_from_points(solve.points3d, solve.cameras)
-            if floor is not None:
-                engine.floor_plane = floor
-                engine_params["floor"] = [*np.round(floor.normal, 6).tolist(), round(float(floor.offset), 6)]
+        # The geometric engine fits its floor per batch of frames (SfM points seen there, else D_pp). A
+        # single floor from all SfM points (weight_free.floor_from_points) was tried here and made people's
+        # depth worse on the small synthetic clip (median error 22% -> 37%), so it is not used.
         if have_parallax:
             t0 = time.perf_counter()
-            stage_pairs(ws, solve, options, progress)
             parallax.run_workspace_stage(ws, n_sources=options.n_sources, force=options.force, progress=progress,
                                          mask_stage="people_initial")
             progress.timings["parallax"] = time.perf_counter() - t0
@@ -336,13 +371,11 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
                                for i, c in enumerate(cams)]})
                 stage.finish({"verdict": verdict})
             sparse_of = lambda i: np.zeros((0, 3))  # noqa: E731
-        t0 = time.perf_counter()
-        people_sources = sources + (("motion",) if have_parallax else ())
-        run_people_stage(ws, mattes=options.mattes, sources=people_sources, force=options.force,
-                         progress=progress, stage_name="people")
-        people = np.stack([ws.load_people_mask(i) for i in range(ws.n_frames)])
+        people = stage_people(ws, options, progress, with_motion=have_parallax, stage_name="people")
+        if people is None:
+            w, h = ws.working_size
+            people = np.zeros((ws.n_frames, h, w), bool)
         keypoints = load_keypoint_maps(ws)
-        progress.timings["people"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         stage_depth(ws, frames, cams, people, keypoints, sparse_of, engine, engine_params, options, progress)
         progress.timings["depth"] = time.perf_counter() - t0

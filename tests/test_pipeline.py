@@ -66,13 +66,15 @@ def test_rerun_reuses_every_stage_and_a_changed_option_recomputes_downstream_onl
 def test_interrupted_depth_stage_resumes(depth_run):
     clip, video, summary = depth_run
     ws = Path(summary.workspace)
+    options = DepthOptions(engine="geometric", n_sources=2)
+    run_depth(video, ws, options)  # a finished state for these options, whatever ran before on this worker
     manifest = json.loads((ws / "manifest.json").read_text())
     manifest["stages"]["depth"]["complete"] = False  # as if killed during the depth stage
     (ws / "manifest.json").write_text(json.dumps(manifest))
     kept = ws / "depth" / "00000.npy"
     kept_time = kept.stat().st_mtime_ns
     (ws / "depth" / "00005.npy").unlink()
-    run_depth(video, ws, DepthOptions(engine="geometric", n_sources=2))
+    run_depth(video, ws, options)
     assert (ws / "depth" / "00005.npy").exists() and kept.stat().st_mtime_ns == kept_time
 
 

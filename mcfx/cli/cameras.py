@@ -21,31 +21,13 @@ from mcfx.cli.common import clip_argument, emit, fps_option, make_progress, outp
 def cameras_command(clip, workspace, fps, long_side, max_frames, n_candidates, quiet, as_json, force):
     """Camera solve (pycolmap SfM) and keyframe pairs; says plainly when the camera does not move enough."""
     from mcfx import cameras, pairs
-    from mcfx.workspace import Workspace
+    from mcfx.pipeline import DepthOptions, run_cameras
 
     start = time.perf_counter()
     progress = make_progress(quiet, as_json)
-    ws = Workspace.open(clip, workspace, fps=fps, long_side=long_side, max_frames=max_frames)
-    with ws.lock():
-        stage = ws.stage("cameras", {"version": cameras.SOLVER_VERSION, "masks": False},
-                         outputs=[cameras.CAMERAS_JSON, cameras.SPARSE_NPZ])
-        if stage.done and not force:
-            progress.message("cameras: cached")
-            solve = cameras.load_solve(ws.path)
-        else:
-            frames = ws.frames()
-            stage.begin(force=force)
-            solve = cameras.solve_cameras(frames, fps=ws.fps, progress=progress)
-            cameras.save_solve(ws.path, solve)
-            stage.finish(solve.summary())
-        pstage = ws.stage("pairs", {"n_sources": n_candidates}, depends_on=["cameras"], outputs=["pairs.json"])
-        if pstage.done and not force:
-            chosen = pairs.load_pairs(ws.path / "pairs.json")
-        else:
-            pstage.begin(force=force)
-            chosen = pairs.select_pairs(solve, n_candidates=n_candidates)
-            pairs.save_pairs(ws.path / "pairs.json", chosen)
-            pstage.finish({"pairs": len(chosen), "frames_with_pairs": len({p.ref for p in chosen})})
+    options = DepthOptions(fps=fps, long_side=long_side, max_frames=max_frames, n_sources=n_candidates,
+                           force=force)
+    ws, solve, chosen = run_cameras(clip, workspace, options, progress)
     unpaired = pairs.frames_without_pair(chosen, solve.n_frames)
     summary = {**solve.summary(), "workspace": str(ws.path), "pairs": len(chosen),
                "frames_without_pair": unpaired, "seconds_total": time.perf_counter() - start}
