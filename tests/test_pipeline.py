@@ -98,3 +98,18 @@ def test_static_camera_says_no_parallax(tmp_path, monkeypatch):
     assert result.exit_code == 3
     assert "moving camera" in result.stderr or "parallax" in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_depth_without_the_person_detector(small_synth_clip, tmp_path, monkeypatch):
+    """A machine without mediapipe still gets depth: people come from the motion source only."""
+    import mcfx.people.learned
+
+    monkeypatch.setattr(mcfx.people.learned, "learned_available", lambda: False)
+    video = tmp_path / "clip.mp4"
+    small_synth_clip.write_video(video)
+    summary = run_depth(video, tmp_path / "ws", DepthOptions(engine="geometric", max_frames=12))
+    manifest = json.loads((tmp_path / "ws" / "manifest.json").read_text())
+    assert "people_initial" not in manifest["stages"]
+    assert manifest["stages"]["people"]["params"]["sources"] == ["motion"]
+    depth = np.stack([np.load(tmp_path / "ws" / "depth" / f"{i:05d}.npy") for i in range(12)])
+    assert summary.frames == 12 and depth.min() > 0
