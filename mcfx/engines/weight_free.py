@@ -35,6 +35,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy import ndimage
+from threadpoolctl import threadpool_limits
 
 from mcfx.engines.base import FrameInputs
 from mcfx.engines.baselines import fallback_depth
@@ -649,7 +650,9 @@ class GeometricEngine:
         out = []
         height = self.person_height(frames, floor) if self.params.height_prior else None
         self.last_person_height = height
-        with self.progress.stage("depth (geometric)", total=len(frames)) as tick:
+        # The solve is dominated by vector dot products and sparse mat-vecs of ~150k entries: multi-threaded
+        # BLAS makes those ~10x slower here (thread hand-off costs more than the work), so use one thread.
+        with self.progress.stage("depth (geometric)", total=len(frames)) as tick, threadpool_limits(1, "blas"):
             for f in frames:
                 d, rep = self.predict_frame(f, floor, height)
                 out.append(d)
