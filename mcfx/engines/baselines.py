@@ -58,20 +58,22 @@ def _valid_parallax(frame: FrameInputs) -> np.ndarray:
     return np.isfinite(d) & (d > 0) & ~frame.human_mask
 
 
+def _fill(frame: FrameInputs, fill) -> np.ndarray:
+    """`fill(frame, valid)` where the frame has some D_pp, else one constant depth."""
+    valid = _valid_parallax(frame)
+    if not valid.any():
+        return np.full(frame.parallax_depth.shape, fallback_depth(frame), np.float32)
+    return fill(frame, valid)
+
+
 class NearestFillEngine:
     """Baseline: nearest valid D_pp pixel everywhere D_pp is missing."""
 
     name = "nearest"
 
     def predict(self, frames: Sequence[FrameInputs]) -> list[np.ndarray]:
-        out = []
-        for f in frames:
-            valid = _valid_parallax(f)
-            if not valid.any():
-                out.append(np.full(f.parallax_depth.shape, fallback_depth(f), np.float32))
-                continue
-            out.append(nearest_valid_fill(f.parallax_depth.astype(np.float32), valid))
-        return out
+        return [_fill(f, lambda f, valid: nearest_valid_fill(f.parallax_depth.astype(np.float32), valid))
+                for f in frames]
 
 
 class InpaintEngine:
@@ -83,11 +85,4 @@ class InpaintEngine:
         self.radius = radius
 
     def predict(self, frames: Sequence[FrameInputs]) -> list[np.ndarray]:
-        out = []
-        for f in frames:
-            valid = _valid_parallax(f)
-            if not valid.any():
-                out.append(np.full(f.parallax_depth.shape, fallback_depth(f), np.float32))
-                continue
-            out.append(inpaint_log_depth(f.parallax_depth, valid, self.radius))
-        return out
+        return [_fill(f, lambda f, valid: inpaint_log_depth(f.parallax_depth, valid, self.radius)) for f in frames]

@@ -11,16 +11,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mcfx.people.keypoints import JOINT_NAMES as KEYPOINT_JOINT_NAMES
 from mcfx.synth import mesh
 
-JOINT_NAMES = [
-    "nose", "neck",
-    "right_shoulder", "right_elbow", "right_wrist",
-    "left_shoulder", "left_elbow", "left_wrist",
-    "right_hip", "right_knee", "right_ankle",
-    "left_hip", "left_knee", "left_ankle",
-    "right_eye", "left_eye", "right_ear", "left_ear",
-]
+# the same 18 COCO/OpenPose joint names, in the same order, as the people stage (one convention)
+JOINT_NAMES = list(KEYPOINT_JOINT_NAMES)
 J = {name: i for i, name in enumerate(JOINT_NAMES)}
 
 
