@@ -219,11 +219,14 @@ def stage_exports(ws: Workspace, kinds: Sequence[str], progress: Progress) -> di
     if not kinds:
         return written
     depths = [ws.load_depth(i) for i in range(ws.n_frames)]
-    depth_range = export.clip_inverse_depth_range(depths)
+    # PNG values cover the clip's whole range (nothing clipped); the preview's colours a robust 2-98 %
+    # range, so a few outlier pixels do not flatten the picture
+    depth_range = export.clip_inverse_depth_range(depths, 0.0, 100.0)
+    preview_range = export.clip_inverse_depth_range(depths, 2.0, 98.0)
     ws.manifest["depth_range"] = {"min_inverse_depth": depth_range.min_inverse,
                                   "max_inverse_depth": depth_range.max_inverse,
                                   "png16": "value / 65535 = (1/z - min_inverse_depth) / "
-                                           "(max_inverse_depth - min_inverse_depth), clipped to [0, 1]"}
+                                           "(max_inverse_depth - min_inverse_depth)"}
     ws.save_manifest()
     stage = ws.stage("exports", {"kinds": sorted(kinds), "range": [depth_range.min_inverse,
                                                                   depth_range.max_inverse]},
@@ -250,7 +253,7 @@ def stage_exports(ws: Workspace, kinds: Sequence[str], progress: Progress) -> di
         with progress.stage("export preview", total=len(depths)) as tick, \
                 VideoWriter(ws.path / "depth.mp4", ws.fps, (2 * w, h)) as writer:
             for i, d in enumerate(depths):
-                writer.write(np.concatenate([np.asarray(frames[i]), export.colourise(d, depth_range)], axis=1))
+                writer.write(np.concatenate([np.asarray(frames[i]), export.colourise(d, preview_range)], axis=1))
                 tick.advance()
         written["preview"] = str(ws.path / "depth.mp4")
     if "fullres" in kinds:
