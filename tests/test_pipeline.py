@@ -113,3 +113,31 @@ def test_depth_without_the_person_detector(small_synth_clip, tmp_path, monkeypat
     assert manifest["stages"]["people"]["params"]["sources"] == ["motion"]
     depth = np.stack([np.load(tmp_path / "ws" / "depth" / f"{i:05d}.npy") for i in range(12)])
     assert summary.frames == 12 and depth.min() > 0
+
+
+def test_static_camera_falls_back_to_the_single_view_network(tmp_path, monkeypatch):
+    """With inc_3 installed, a clip without parallax still gets depth for every frame, recorded as such."""
+    import torch
+
+    from mcfx.engines import checkpoints
+    from mcfx.engines.hourglass import HourglassModel
+
+    monkeypatch.setenv("MCFX_HOME", str(tmp_path / "home"))
+    torch.manual_seed(0)
+    weights = tmp_path / checkpoints.official_name(3)
+    torch.save(HourglassModel(3).state_dict(), weights)  # the official layout, random values
+    checkpoints.install(str(weights))
+    clip = generate_clip(SceneConfig(n_frames=8, width=128, height=80, seed=1, camera_motion="static"))
+    video = tmp_path / "static.mp4"
+    clip.write_video(video)
+    summary = run_depth(video, tmp_path / "ws", DepthOptions(learned_people=False))
+    manifest = json.loads((tmp_path / "ws" / "manifest.json").read_text())
+    assert summary.engine == "mannequin-inc3" and summary.verdict.startswith("no parallax")
+    assert manifest["frames_by_engine"] == {"mannequin-inc3": list(range(8))}
+    cameras = json.loads((tmp_path / "ws" / "cameras.json").read_text())
+    assert not any(f["registered"] for f in cameras["frames"])
+    depth = np.stack([np.load(tmp_path / "ws" / "depth" / f"{i:05d}.npy") for i in range(8)])
+    assert depth.shape == (8, 80, 128) and np.isfinite(depth).all() and depth.min() > 0
+    # each frame's scale is chained to its neighbours: the median depth must not jump between frames
+    medians = np.median(depth.reshape(8, -1), axis=1)
+    assert np.abs(np.diff(np.log(medians))).max() < 0.05
