@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 import click
 
@@ -45,3 +46,26 @@ def emit(summary: dict, as_json: bool, human_lines: list[str]) -> None:
     else:
         for line in human_lines:
             click.echo(line)
+
+
+VIDEO_SUFFIXES = (".mp4", ".mov", ".mkv")
+
+
+def refuse_overwrite(paths: list[Path], overwrite: bool) -> None:
+    """An existing output is never replaced silently."""
+    from mcfx.errors import McfxError
+
+    for p in paths:
+        if Path(p).exists() and not overwrite:
+            raise McfxError(f"{p} already exists", "pass --overwrite to replace it, or choose another -o")
+
+
+def check_output_video(path: str, overwrite: bool) -> Path:
+    """The -o path of an effect: a video file that does not exist yet (unless --overwrite)."""
+    from mcfx.errors import McfxError
+
+    out = Path(path)
+    if out.suffix.lower() not in VIDEO_SUFFIXES:
+        raise McfxError(f"output {out} must be a video file ({', '.join(VIDEO_SUFFIXES)})", "pass -o out.mp4")
+    refuse_overwrite([out], overwrite)
+    return out

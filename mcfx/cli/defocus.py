@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from mcfx.cli.common import emit, fps_option, make_progress
+from mcfx.cli.common import emit, fps_option, make_progress, refuse_overwrite
 
 
 def parse_xy(value: str | None) -> tuple[float, float] | None:
@@ -27,14 +27,6 @@ def output_path(clip: str, out: str | None, suffix: str) -> Path:
     p = Path(clip)
     stem = p.name[: -len(".mcfx")] if p.name.endswith(".mcfx") else p.stem
     return p.parent / f"{stem}{suffix}.mp4"
-
-
-def refuse_overwrite(paths: list[Path], overwrite: bool) -> None:
-    from mcfx.errors import McfxError
-
-    for p in paths:
-        if p.exists() and not overwrite:
-            raise McfxError(f"{p} already exists", "pass --overwrite to replace it, or choose another -o")
 
 
 @click.command("defocus")

@@ -8,7 +8,8 @@ import click
 import numpy as np
 
 from mcfx.cli.common import emit, fps_option, make_progress
-from mcfx.cli.remove_people import check_output, open_effect_workspace, workspace_sequences
+from mcfx.cli.common import check_output_video
+from mcfx.cli.remove_people import open_effect_workspace, workspace_sequences
 from mcfx.errors import McfxError
 
 
@@ -85,7 +86,7 @@ def insert_command(clip, mesh_path, output, workspace, fps, at, anchor, scale, s
     from mcfx.video import VideoWriter
 
     progress = make_progress(quiet, as_json)
-    out = check_output(output, overwrite)
+    out = check_output_video(output, overwrite)
     if not scale > 0:
         raise McfxError(f"--scale must be positive, got {scale}", "e.g. --scale 0.15")
     mesh = load_mesh(mesh_path, up=mesh_up)  # fail on a bad mesh before any depth work

@@ -13,7 +13,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from mcfx.cli.common import emit, fps_option, make_progress
+from mcfx.cli.common import check_output_video, emit, fps_option, make_progress
 from mcfx.errors import McfxError
 
 
@@ -27,15 +27,6 @@ def open_effect_workspace(clip: str, workspace: str | None, fps: float | None, p
     view = open_workspace_clip(clip, workspace, fps, window=1, progress=progress)
     view.close()
     return view.ws
-
-
-def check_output(path: str, overwrite: bool, suffixes=(".mp4", ".mov", ".mkv")) -> Path:
-    out = Path(path)
-    if out.suffix.lower() not in suffixes:
-        raise McfxError(f"output {out} must be a video file ({', '.join(suffixes)})", "pass -o out.mp4")
-    if out.exists() and not overwrite:
-        raise McfxError(f"{out} already exists", "pass --overwrite to replace it or choose another -o")
-    return out
 
 
 def source_frame_store(ws, folder: Path, progress):
@@ -116,7 +107,7 @@ def remove_people_command(clip, output, workspace, fps, window, max_sources, dil
     from mcfx.workspace import atomic_write_image, atomic_write_json
 
     progress = make_progress(quiet, as_json)
-    out = check_output(output, overwrite)
+    out = check_output_video(output, overwrite)
     export = Path(export_dir) if export_dir else None
     if export is not None and export.exists() and any(export.iterdir()) and not overwrite:
         raise McfxError(f"export folder {export} is not empty", "pass --overwrite or choose another --export")

@@ -5,7 +5,8 @@ from __future__ import annotations
 import click
 
 from mcfx.cli.common import emit, fps_option, make_progress
-from mcfx.cli.defocus import output_path, refuse_overwrite
+from mcfx.cli.common import refuse_overwrite
+from mcfx.cli.defocus import output_path
 from mcfx.effects.stereo import LAYOUTS
 
 
