@@ -165,8 +165,9 @@ def run_cameras(clip: str | Path, out: str | Path | None = None, options: DepthO
 
 def stage_depth(ws: Workspace, frames: np.ndarray, cameras_: Sequence[Camera], people_masks: np.ndarray,
                 keypoint_maps: np.ndarray, sparse_points_of, engine, engine_params: dict, options: DepthOptions,
-                progress: Progress, batch: int = 4) -> None:
-    """The depth engine over every frame -> depth/%05d.npy (resumes frame by frame)."""
+                progress: Progress, batch: int = 4, prepare_frames: int = 24) -> None:
+    """The depth engine over every frame -> depth/%05d.npy (resumes frame by frame). The engine first
+    sees `prepare_frames` frames spread over the clip to fix its clip-wide estimates."""
     from mcfx.engines.base import FrameInputs
     from mcfx.parallax import ParallaxParams, grow_person_mask
 
@@ -179,29 +180,36 @@ def stage_depth(ws: Workspace, frames: np.ndarray, cameras_: Sequence[Camera], p
         return
     stage.begin(force=options.force)
     h, w = frames.shape[1:3]
+
+    def inputs_of(i: int) -> FrameInputs:
+        human = people_masks[i]
+        if ws.parallax_path(i).exists():
+            pp = ws.load_parallax(i)
+            unmasked = pp.get("depth_unmasked", pp["depth"])
+            conf_unmasked = pp.get("confidence_unmasked", pp["confidence"])
+            valid = (unmasked > 0) & (conf_unmasked >= 0.25)
+            depth_pp = np.where(valid & ~grow_person_mask(human, grow_px), unmasked, 0).astype(np.float32)
+            conf = np.where(depth_pp > 0, conf_unmasked, 0).astype(np.float32)
+            c_ep = pp.get("epipolar_confidence")
+            human_pp = np.where(valid & human, unmasked, 0).astype(np.float32)
+        else:
+            depth_pp = np.zeros((h, w), np.float32)
+            conf = np.zeros((h, w), np.float32)
+            c_ep, human_pp = None, None
+        return FrameInputs(
+            image=np.asarray(frames[i]), parallax_depth=depth_pp, confidence=conf, human_mask=human,
+            keypoints_img=keypoint_maps[i], camera=cameras_[i], sparse_points=sparse_points_of(i),
+            epipolar_confidence=c_ep, human_parallax_depth=human_pp, index=i)
+
     todo = [i for i in range(ws.n_frames) if not ws.depth_path(i).exists()]
+    if todo:
+        # Clip-wide estimates (the geometric engine's floor and person height) from frames spread over the
+        # whole clip, the same ones on a resumed run, so depth does not jump between batches.
+        sample = np.unique(np.linspace(0, ws.n_frames - 1, min(ws.n_frames, prepare_frames)).round().astype(int))
+        engine.prepare([inputs_of(int(i)) for i in sample])
     with progress.stage(f"depth: {engine.name}", total=len(todo)) as tick:
         for start in range(0, len(todo), batch):
-            inputs = []
-            for i in todo[start:start + batch]:
-                human = people_masks[i]
-                if ws.parallax_path(i).exists():
-                    pp = ws.load_parallax(i)
-                    unmasked = pp.get("depth_unmasked", pp["depth"])
-                    conf_unmasked = pp.get("confidence_unmasked", pp["confidence"])
-                    valid = (unmasked > 0) & (conf_unmasked >= 0.25)
-                    depth_pp = np.where(valid & ~grow_person_mask(human, grow_px), unmasked, 0).astype(np.float32)
-                    conf = np.where(depth_pp > 0, conf_unmasked, 0).astype(np.float32)
-                    c_ep = pp.get("epipolar_confidence")
-                    human_pp = np.where(valid & human, unmasked, 0).astype(np.float32)
-                else:
-                    depth_pp = np.zeros((h, w), np.float32)
-                    conf = np.zeros((h, w), np.float32)
-                    c_ep, human_pp = None, None
-                inputs.append(FrameInputs(
-                    image=np.asarray(frames[i]), parallax_depth=depth_pp, confidence=conf, human_mask=human,
-                    keypoints_img=keypoint_maps[i], camera=cameras_[i], sparse_points=sparse_points_of(i),
-                    epipolar_confidence=c_ep, human_parallax_depth=human_pp, index=i))
+            inputs = [inputs_of(i) for i in todo[start:start + batch]]
             for frame_inputs, depth in zip(inputs, engine.predict(inputs)):
                 if depth.shape != (h, w) or not np.all(np.isfinite(depth)) or depth.min() <= 0:
                     raise RuntimeError(f"engine {engine.name} returned invalid depth for frame {frame_inputs.index}")
@@ -303,7 +311,8 @@ def choose_engine(options: DepthOptions, have_parallax: bool):
     from mcfx.engines.weight_free import GeometricEngine, GeometricParams
 
     params = GeometricParams()
-    return GeometricEngine(params, progress=progress), {"engine": "geometric", "params": asdict(params)}
+    return GeometricEngine(params, progress=progress), {"engine": "geometric", "params": asdict(params),
+                                                          "floor": "per clip"}
 
 
 def _weights_id(path) -> dict:
@@ -352,9 +361,9 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
             have_parallax = False
             solve = None
         engine, engine_params = choose_engine(options, have_parallax)
-        # The geometric engine fits its floor per batch of frames (SfM points seen there, else D_pp). A
-        # single floor from all SfM points (weight_free.floor_from_points) was tried here and made people's
-        # depth worse on the small synthetic clip (median error 22% -> 37%), so it is not used.
+        # The geometric engine fits one floor for the clip from a sample of frames (SfM points seen there,
+        # else D_pp; stage_depth). A floor from all SfM points at once (weight_free.floor_from_points) was
+        # tried and made people's depth worse on the small synthetic clip (median error 22% -> 37%).
         if have_parallax:
             t0 = time.perf_counter()
             parallax.run_workspace_stage(ws, n_sources=options.n_sources, force=options.force, progress=progress,

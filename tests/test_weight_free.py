@@ -314,3 +314,18 @@ def test_height_of_standing_people_places_people_with_feet_cut_off():
             assert eng.last_person_height == pytest.approx(2.0, rel=0.05)
     # measured: bottom-row floor bound alone 0.18 too far (log), blended with the height estimate 0.07
     assert errors[True] < 0.6 * errors[False]
+
+
+def test_prepare_fixes_one_floor_and_height_for_every_batch():
+    cams = [_camera(72, 128, x=0.15 * i) for i in range(4)]
+    frames = [_frame(c, [(-1.0 + 0.3 * i, 4.5, -0.2)], seed=i)[0] for i, c in enumerate(cams)]
+    engine = GeometricEngine()
+    engine.prepare(frames)
+    assert engine.floor_plane is not None
+    assert engine.floor_plane.distance(np.zeros(3)) == pytest.approx(FLOOR_Y, rel=0.05)
+    floors = []
+    for f in frames[:2]:  # two batches of one frame each: both use the clip's floor, not their own fit
+        engine.predict([f])
+        floors.append(engine.last_floor)
+        assert engine.last_person_height == engine.clip_person_height
+    assert floors[0] is floors[1] is engine.floor_plane

@@ -45,6 +45,11 @@ class DepthEngine(Protocol):
 
     name: str
 
+    def prepare(self, frames: Sequence[FrameInputs]) -> None:
+        """Fix whatever the engine estimates for the whole clip (e.g. the floor) from a sample of its
+        frames, so that every later `predict` batch uses the same values (no jumps between batches)."""
+        ...
+
     def predict(self, frames: Sequence[FrameInputs]) -> list[np.ndarray]:
         """Depth for a batch of frames (engines may batch internally)."""
         ...

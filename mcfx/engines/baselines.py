@@ -71,6 +71,9 @@ class NearestFillEngine:
 
     name = "nearest"
 
+    def prepare(self, frames: Sequence[FrameInputs]) -> None:
+        """Nothing is estimated per clip."""
+
     def predict(self, frames: Sequence[FrameInputs]) -> list[np.ndarray]:
         return [_fill(f, lambda f, valid: nearest_valid_fill(f.parallax_depth.astype(np.float32), valid))
                 for f in frames]
@@ -83,6 +86,9 @@ class InpaintEngine:
 
     def __init__(self, radius: int = 5) -> None:
         self.radius = radius
+
+    def prepare(self, frames: Sequence[FrameInputs]) -> None:
+        """Nothing is estimated per clip."""
 
     def predict(self, frames: Sequence[FrameInputs]) -> list[np.ndarray]:
         return [_fill(f, lambda f, valid: inpaint_log_depth(f.parallax_depth, valid, self.radius)) for f in frames]

@@ -168,6 +168,10 @@ class MannequinEngine:
         self._history.clear()
         self._solve_seen = False
 
+    def prepare(self, frames: Sequence[FrameInputs]) -> None:
+        """A new clip: per-frame scale alignment needs no clip-wide estimate, only a fresh chain."""
+        self.reset()
+
     def run_network(self, frames: Sequence[FrameInputs]) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """Raw network outputs per frame: log depth (H, W) and confidence (H, W), float32."""
         logs, confs = [], []

@@ -4,9 +4,10 @@ Why: without the paper's network, D_pp alone has holes exactly where the interes
 the ring around them, depth edges). Nearest-valid fill or inpainting paints each person with the wall
 behind. This engine instead
 
-1. fits the floor plane once per batch (or takes one for the whole clip, `floor_from_points`), in world
-   coordinates: RANSAC with the normal near the cameras' "up", on the SfM points when they hold a floor,
-   else on back-projected confident D_pp of the lower image (biased on grazing floors);
+1. fits the floor plane once for the whole clip (`prepare`, from a sample of its frames; otherwise once
+   per `predict` batch), in world coordinates: RANSAC with the normal near the cameras' "up", on the SfM
+   points when they hold a floor, else on back-projected confident D_pp of the lower image (biased on
+   grazing floors). One floor per clip keeps a person's depth from jumping between batches;
 2. gives every person instance (connected component of the people mask) a depth prior: the ray through
    the person's lowest visible pixel (ground contact) meets the floor, and the person is an upright plane
    through that point, facing the camera. Hidden contacts fall back: feet below the image's bottom edge
@@ -134,6 +135,10 @@ def floor_from_points(
     up /= max(np.linalg.norm(up), 1e-12)
     centers = np.array([c.center for c in cams])
     return fit_floor_plane(np.asarray(points_world, np.float64), up, centers, max_tilt_deg=max_tilt_deg, seed=seed)
+
+
+def _bool_mask(f: FrameInputs) -> FrameInputs:
+    return f if f.human_mask.dtype == bool else dataclasses.replace(f, human_mask=f.human_mask > 0)
 
 
 # --------------------------------------------------------------------------------------------- WLS solve
@@ -356,7 +361,8 @@ class GeometricEngine:
     """Weight-free DepthEngine (see module docstring).
 
     floor_plane: a known world floor plane (e.g. `floor_from_points` over the clip's SfM model) to use
-    instead of fitting one per `predict` batch. After each call, `last_floor` and `last_priors` (per
+    instead of fitting one per `predict` batch; `prepare` fits one (and the people's typical height)
+    from a sample of the clip's frames. After each call, `last_floor` and `last_priors` (per
     frame, one PersonPrior per person instance) say what was used, for reports and tests.
     """
 
@@ -374,6 +380,17 @@ class GeometricEngine:
         self.last_priors: list[list[PersonPrior]] = []
         self.last_floor: Plane | None = None
         self.last_person_height: float | None = None
+        self.clip_person_height: float | None = None
+        self.prepared = False
+
+    def prepare(self, frames: Sequence[FrameInputs]) -> None:
+        """Fit the floor and the typical person height once from a sample of the clip's frames; every later
+        `predict` uses them, so a person's depth does not jump where one batch's floor differs from the next."""
+        frames = [_bool_mask(f) for f in frames]
+        if self.floor_plane is None:
+            self.floor_plane = self.fit_floor(frames)
+        self.clip_person_height = self.person_height(frames, self.floor_plane) if self.params.height_prior else None
+        self.prepared = True
 
     # ---- floor
     def fit_floor(self, frames: Sequence[FrameInputs], samples_per_frame: int = 2000, seed: int = 0) -> Plane | None:
@@ -643,12 +660,15 @@ class GeometricEngine:
 
     def predict(self, frames: Sequence[FrameInputs]) -> list[np.ndarray]:
         """Depth (H, W) float32 > 0 for each frame; the floor plane is fitted once over the whole batch."""
-        frames = [f if f.human_mask.dtype == bool else dataclasses.replace(f, human_mask=f.human_mask > 0) for f in frames]
+        frames = [_bool_mask(f) for f in frames]
         floor = self.floor_plane if self.floor_plane is not None else self.fit_floor(frames)
         self.last_floor = floor
         self.last_priors = []
         out = []
-        height = self.person_height(frames, floor) if self.params.height_prior else None
+        if self.prepared:
+            height = self.clip_person_height
+        else:
+            height = self.person_height(frames, floor) if self.params.height_prior else None
         self.last_person_height = height
         # The solve is dominated by vector dot products and sparse mat-vecs of ~150k entries: multi-threaded
         # BLAS makes those ~10x slower here (thread hand-off costs more than the work), so use one thread.
