@@ -42,7 +42,7 @@ from mcfx.progress import Progress
 log = logging.getLogger(__name__)
 
 INVALID_ID = np.iinfo(np.uint64).max  # pycolmap's INVALID_POINT3D_ID
-SOLVER_VERSION = 6  # bump when the solve changes its results (invalidates cached cameras)
+SOLVER_VERSION = 7  # bump when the solve changes its results (invalidates cached cameras)
 CAMERAS_JSON, SPARSE_NPZ = "cameras.json", "sparse.npz"
 
 
@@ -79,7 +79,13 @@ DEFAULT_ATTEMPTS: tuple[Attempt, ...] = (
     Attempt("no-masks", keyframe_motion_px=12.0, max_keyframe_gap=4, keyframe_neighbours=6, use_masks=False),
     Attempt("radial", keyframe_motion_px=12.0, max_keyframe_gap=4, keyframe_neighbours=6, map_focal=True,
             refine_k1=True),
+    # Wide-angle lenses (action cameras, phones' 0.5x): the refit recovers only part of the way from a
+    # start far above the true focal (davis2016/parkour, ~260 px: starts of 614 / 445 px refit to
+    # 480-530 / 320-350 px with broken paths), so one attempt starts below.
+    Attempt("wide-angle", keyframe_motion_px=20.0, max_keyframe_gap=5, keyframe_neighbours=6, focal_factor=0.45),
 )
+# When no two attempts agree, two more map from the best attempt's refit focal (`_settled_attempts`):
+# at the clip's true focal the refit stays put and the path repeats; at a start-biased one it does not.
 
 
 @dataclass(frozen=True)
@@ -90,6 +96,8 @@ class SolveOptions:
     min_coverage: float = 0.9             # fraction of frames one solve must register
     min_tri_angle_deg: float = 3.5        # median triangulation angle of the sparse points (largest ray angle per track)
     max_abs_k1: float = 0.3               # radial distortion beyond this means nonsense intrinsics
+    min_focal_factor: float = 0.3         # a pinhole focal below 0.3 x the long side (> ~118 deg across) is
+                                          # a degenerate solve, not a lens a pinhole model describes
     min_points_per_frame: int = 10        # 2-D/3-D inliers for a frame to count as registered
     focal_agreement: float = 0.10         # two attempts must agree on focal within this fraction
     path_agreement: float = 0.03          # ... and on camera centres within this fraction of the path
@@ -696,7 +704,7 @@ def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, opt
         failed.append(f"median triangulation angle {tri:.1f} deg (< {options.min_tri_angle_deg:g})")
     if not abs(k1) < options.max_abs_k1:
         failed.append(f"|k1| = {abs(k1):.2f} (>= {options.max_abs_k1:g})")
-    if not (0.1 * max(w, h) < f < 10 * max(w, h)):
+    if not (options.min_focal_factor * max(w, h) < f < 10 * max(w, h)):
         failed.append(f"focal {f:.0f} px is implausible")
     res.report = report(n_registered=n_reg, focal=f, focal_radial=focal_radial, k1=k1, median_tri_angle_deg=tri,
                         mean_reprojection_error_px=float(all_err.mean()) if len(all_err) else float("nan"),
@@ -860,14 +868,18 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
         results: list[_Result] = []
         comparisons: list[tuple[str, str, float, float]] = []
         accepted: tuple[_Result, _Result, float, float] | None = None
-        with progress.stage("cameras: solve", total=len(options.attempts)) as tick:
-            for attempt in options.attempts:
+        tried: list[Attempt] = []
+        with progress.stage("cameras: solve", total=len(options.attempts) + 2) as tick:
+            queue = list(options.attempts)
+            while queue and accepted is None:
+                attempt = queue.pop(0)
                 tick.note(attempt.name)
                 res = _run_attempt(scratch, attempt, motion, options)
                 results.append(res)
+                tried.append(attempt)
                 tick.advance()
                 log.info("attempt %s: %s", attempt.name, res.report)
-                for other, other_attempt in zip(results[:-1], options.attempts):
+                for other, other_attempt in zip(results[:-1], tried):
                     if not (res.report.passed and other.report.passed and _independent(attempt, other_attempt)):
                         continue
                     frel = abs(res.report.focal - other.report.focal) / max(res.report.focal, other.report.focal)
@@ -876,8 +888,10 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
                     if frel <= options.focal_agreement and prel <= options.path_agreement:
                         accepted = (other, res, frel, prel)
                         break
-                if accepted:
-                    break
+                # (not when the rotation gate below refuses the clip whatever the attempts say)
+                if not queue and accepted is None and len(tried) == len(options.attempts) \
+                        and parallax.homography_residual_px >= options.rotation_residual_px:
+                    queue += _settled_attempts(results, tried, max(w, h))
         reports = tuple(r.report for r in results)
         # A homography explaining the wide-gap matches means rotation only, whatever the mapper made of it.
         if accepted is None or parallax.homography_residual_px < options.rotation_residual_px:
@@ -899,10 +913,30 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
         shutil.rmtree(root, ignore_errors=True)
 
 
+def _settled_attempts(results: list[_Result], tried: list[Attempt], long_side: int) -> list[Attempt]:
+    """Two more attempts (different keyframe spacings), mapping from the refit focal of the passing attempt that explains its
+    observations best (lowest reprojection error), when no attempt started within 5 % of it. The refit
+    moves only part of the way from a wrong start, so a solve at the clip's true focal is (nearly) a
+    fixed point: mapped again from its own focal, it refits to the same focal and path. A start-biased
+    solve is not, so its re-map disagrees with it."""
+    passed = [(r, a) for r, a in zip(results, tried) if r.report.passed]
+    if not passed:
+        return []
+    best, _ = min(passed, key=lambda ra: ra[0].report.mean_reprojection_error_px)
+    focal = best.report.focal
+    starts = [a.focal_factor * long_side for a in tried if not a.map_focal]
+    if any(abs(s - focal) <= 0.05 * focal for s in starts):
+        return []
+    return [Attempt("settled", keyframe_motion_px=15.0, max_keyframe_gap=4, keyframe_neighbours=6,
+                    focal_factor=focal / long_side),
+            Attempt("settled-dense", keyframe_motion_px=10.0, max_keyframe_gap=3, keyframe_neighbours=6,
+                    focal_factor=focal / long_side)]
+
+
 def _independent(a: Attempt, b: Attempt) -> bool:
     """Whether agreement between two attempts is evidence: they must not share the focal length they
     map with (a focal the data does not determine stays near its starting value in both)."""
-    return a.map_focal or b.map_focal or abs(a.focal_factor - b.focal_factor) > 0.05
+    return a.map_focal or b.map_focal or abs(a.focal_factor - b.focal_factor) > 0.05 * max(a.focal_factor, b.focal_factor)
 
 
 def _median_motion(scratch: _Scratch, oc: tuple[int, bool], a: int, b: int) -> float:

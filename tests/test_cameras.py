@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mcfx.cameras import (DEFAULT_ATTEMPTS, Attempt, CameraSolve, SolveOptions, _independent, _interpolate_pose,
+from mcfx.cameras import (DEFAULT_ATTEMPTS, Attempt, AttemptReport, CameraSolve, SolveOptions, _independent,
+                          _interpolate_pose, _Result, _settled_attempts,
                           format_frame_ranges, keyframe_pairs, load_solve, save_solve, select_keyframes,
                           solve_cameras)
 from mcfx.errors import McfxError, NoParallaxError
@@ -69,6 +70,31 @@ def test_agreement_needs_different_focal_starts():
     assert _independent(Attempt("a"), Attempt("b", map_focal=True, refine_k1=True))
     # the default attempts offer independent pairs early (the first two already differ)
     assert _independent(DEFAULT_ATTEMPTS[0], DEFAULT_ATTEMPTS[1])
+
+
+def _result(name: str, focal: float, error: float, failed: tuple[str, ...] = ()) -> _Result:
+    return _Result(AttemptReport(name, 10, 1, 60, focal, focal, 0.0, 6.0, error, 50, 1.0, failed))
+
+
+def test_settled_attempts_start_from_the_best_refit_focal():
+    tried = [Attempt("a"), Attempt("b", focal_factor=0.87), Attempt("c", focal_factor=0.45)]
+    results = [_result("a", 480.0, 0.95), _result("b", 330.0, 0.78), _result("c", 260.0, 0.45)]
+    settled = _settled_attempts(results, tried, 512)
+    assert [a.name for a in settled] == ["settled", "settled-dense"]
+    assert all(a.focal_factor * 512 == pytest.approx(260.0) for a in settled)
+    # a start from the best attempt's own settings differs enough to count as independent evidence
+    assert all(_independent(a, tried[2]) for a in settled)
+    # the lowest-error attempt that failed its checks is not followed
+    failed = [_result("a", 480.0, 0.95), _result("b", 330.0, 0.78), _result("c", 260.0, 0.45, ("registered 5/60",))]
+    assert settled_focal(_settled_attempts(failed, tried, 512)) == pytest.approx(330.0)
+    # no re-map when some attempt already started within 5 % of that focal, or when nothing passed
+    near = [_result("a", 600.0, 0.3), _result("b", 330.0, 0.78), _result("c", 260.0, 0.45)]
+    assert _settled_attempts(near, tried, 512) == []
+    assert _settled_attempts([_result("a", 480.0, 0.9, ("no model",))], tried[:1], 512) == []
+
+
+def settled_focal(attempts: list[Attempt]) -> float:
+    return attempts[0].focal_factor * 512
 
 
 def test_format_frame_ranges():
@@ -169,11 +195,38 @@ def test_real_clip_lucia_subset():
     assert d.median_tri_angle_deg >= SolveOptions().min_tri_angle_deg and abs(d.k1) < 0.3
 
 
+@pytest.mark.slow
+def test_real_clip_parkour_wide_angle_lens():
+    """An action-camera lens (~260 px at 512 px, ~89 deg): far below every fixed start but the wide-angle
+    one; the settled re-map must confirm it. Person masks as the pipeline passes them (here DAVIS's);
+    one thread, because COLMAP's threaded matching and mapping are not reproducible (single-threaded
+    runs were bit-identical)."""
+    folder = SHARED / "data" / "davis2016" / "parkour"
+    if not folder.is_dir():
+        pytest.skip(f"shared data not found at {folder}")
+    import cv2
+
+    files = sorted((folder / "JPEGImages").glob("*.jpg"))
+    frames = np.stack([cv2.resize(cv2.imread(str(f))[:, :, ::-1], (512, 288), interpolation=cv2.INTER_AREA)
+                       for f in files])
+    masks = np.stack([cv2.resize(cv2.imread(str(folder / "Annotations" / (f.stem + ".png")), 0), (512, 288),
+                                 interpolation=cv2.INTER_NEAREST) > 127 for f in files])
+    solve = solve_cameras(frames, masks, fps=24.0, options=SolveOptions(num_threads=1))
+    d = solve.diagnostics
+    assert solve.registered.all()
+    assert 240 <= d.focal <= 285, d.focal
+    assert d.agreement["focal_rel"] <= 0.1 and d.agreement["path_rel"] <= 0.03
+    # a smooth hand-held path, not the broken ones of start-biased solves (path 2.4-8.3x the span there)
+    c = np.array([cam.center for cam in solve.cameras])
+    assert np.linalg.norm(np.diff(c, axis=0), axis=1).sum() < 1.3 * np.linalg.norm(c[-1] - c[0])
+
+
 def test_pure_rotation_gives_no_parallax():
     clip = cached_clip(dataclasses.replace(SMALL_SYNTH_CONFIG, camera_motion="rotation"))
     with pytest.raises(NoParallaxError, match="translates too little.*homography explains") as info:
         solve_cameras(clip.frames, clip.person_ids > 0, fps=clip.fps)
     assert len(info.value.attempts) == len(SolveOptions().attempts)  # it tried, then refused honestly
+    assert "settled" not in [a.name for a in info.value.attempts]  # no extra attempt for a clip the gate refuses
 
 
 # ---------------------------------------------------------------- command line
