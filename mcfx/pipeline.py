@@ -38,6 +38,7 @@ class DepthOptions:
     mattes: str | None = None  # user-supplied person mattes (folder of images or a matte video)
     learned_people: bool = True  # use the learned person detector when installed
     n_sources: int = 3  # source frames fused per reference frame
+    temporal_window: int = 4  # static depth averaged over frames i +- this (0: the engine's depth as it is)
     exports: tuple[str, ...] = ()
     max_frames: int | None = None
     force: bool = False
@@ -165,16 +166,21 @@ def run_cameras(clip: str | Path, out: str | Path | None = None, options: DepthO
 
 def stage_depth(ws: Workspace, frames: np.ndarray, cameras_: Sequence[Camera], people_masks: np.ndarray,
                 keypoint_maps: np.ndarray, sparse_points_of, engine, engine_params: dict, options: DepthOptions,
-                progress: Progress, batch: int = 4, prepare_frames: int = 24) -> None:
-    """The depth engine over every frame -> depth/%05d.npy (resumes frame by frame). The engine first
-    sees `prepare_frames` frames spread over the clip to fix its clip-wide estimates."""
+                progress: Progress, batch: int = 4, prepare_frames: int = 24, temporal_window: int = 4,
+                temporal_tolerance: float = 0.1) -> None:
+    """The depth engine over every frame -> depth_engine/%05d.npy, then temporal fusion of the static scene
+    over frames i +- temporal_window with the poses -> depth/%05d.npy (0: depth/ = the engine's depth).
+    Resumes frame by frame. The engine first sees `prepare_frames` frames spread over the clip to fix its
+    clip-wide estimates."""
     from mcfx.engines.base import FrameInputs
+    from mcfx.engines.temporal import fuse_static_depth
     from mcfx.parallax import ParallaxParams, grow_person_mask
 
     grow_px = ParallaxParams().human_dilate_px  # the same ring the parallax stage drops around people
 
     depends = ["parallax", "people"] if ws.manifest["stages"].get("parallax") else ["people"]
-    stage = ws.stage("depth", engine_params, depends_on=depends, outputs=["depth"])
+    params = {**engine_params, "temporal": {"window": temporal_window, "tolerance": temporal_tolerance}}
+    stage = ws.stage("depth", params, depends_on=depends, outputs=["depth_engine", "depth"])
     if stage.done and not options.force:
         progress.message("depth: cached")
         return
@@ -201,7 +207,7 @@ def stage_depth(ws: Workspace, frames: np.ndarray, cameras_: Sequence[Camera], p
             keypoints_img=keypoint_maps[i], camera=cameras_[i], sparse_points=sparse_points_of(i),
             epipolar_confidence=c_ep, human_parallax_depth=human_pp, index=i)
 
-    todo = [i for i in range(ws.n_frames) if not ws.depth_path(i).exists()]
+    todo = [i for i in range(ws.n_frames) if not ws.engine_depth_path(i).exists()]
     if todo:
         # Clip-wide estimates (the geometric engine's floor and person height) from frames spread over the
         # whole clip, the same ones on a resumed run, so depth does not jump between batches.
@@ -213,8 +219,26 @@ def stage_depth(ws: Workspace, frames: np.ndarray, cameras_: Sequence[Camera], p
             for frame_inputs, depth in zip(inputs, engine.predict(inputs)):
                 if depth.shape != (h, w) or not np.all(np.isfinite(depth)) or depth.min() <= 0:
                     raise RuntimeError(f"engine {engine.name} returned invalid depth for frame {frame_inputs.index}")
-                atomic_save_npy(ws.depth_path(frame_inputs.index), depth.astype(np.float32))
+                atomic_save_npy(ws.engine_depth_path(frame_inputs.index), depth.astype(np.float32))
                 tick.advance()
+    # A frame's fused depth reads its neighbours: redo it where any of them was (re)computed just now.
+    redo = set(todo)
+    fuse = [i for i in range(ws.n_frames) if not ws.depth_path(i).exists()
+            or any(j in redo for j in range(i - temporal_window, i + temporal_window + 1))]
+    depths: dict[int, np.ndarray] = {}
+    static: dict[int, np.ndarray] = {}
+    with progress.stage("depth: temporal fusion", total=len(fuse)) as tick:
+        for i in fuse:
+            window = range(max(0, i - temporal_window), min(ws.n_frames, i + temporal_window + 1))
+            for j in [j for j in depths if j not in window]:  # keep only the window in memory
+                del depths[j], static[j]
+            for j in window:
+                if j not in depths:
+                    depths[j] = np.load(ws.engine_depth_path(j), allow_pickle=False)
+                    static[j] = ~grow_person_mask(people_masks[j], grow_px)
+            fused = fuse_static_depth(i, depths, cameras_, static, temporal_window, temporal_tolerance)
+            atomic_save_npy(ws.depth_path(i), fused)
+            tick.advance()
     stage.finish({"engine": engine.name})
 
 
@@ -389,7 +413,9 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
             people = np.zeros((ws.n_frames, h, w), bool)
         keypoints = load_keypoint_maps(ws)
         t0 = time.perf_counter()
-        stage_depth(ws, frames, cams, people, keypoints, sparse_of, engine, engine_params, options, progress)
+        # without a camera solve the poses are placeholders: nothing to fuse over time with
+        stage_depth(ws, frames, cams, people, keypoints, sparse_of, engine, engine_params, options, progress,
+                    temporal_window=options.temporal_window if have_parallax else 0)
         progress.timings["depth"] = time.perf_counter() - t0
         engine_name = engine_params["engine"] + (f"-inc{engine_params['channels']}"
                                                  if engine_params["engine"] == "mannequin" else "")

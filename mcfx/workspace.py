@@ -320,6 +320,10 @@ class Workspace:
     def depth_path(self, index: int) -> Path:
         return self.path / "depth" / f"{index:05d}.npy"
 
+    def engine_depth_path(self, index: int) -> Path:
+        """The depth engine's own output, before temporal fusion (`depth/` is the final depth)."""
+        return self.path / "depth_engine" / f"{index:05d}.npy"
+
     def load_depth(self, index: int) -> np.ndarray:
         path = self.depth_path(index)
         if not path.exists():

@@ -50,6 +50,27 @@ def test_depth_for_every_frame_matches_ground_truth(depth_run):
     assert summary.temporal_consistency is not None and summary.temporal_consistency < 0.05
 
 
+def test_temporal_fusion_makes_static_depth_steadier_and_no_worse(depth_run):
+    from mcfx.cameras import load_solve
+    from mcfx.engines.temporal import temporal_consistency
+
+    clip, _, summary = depth_run
+    ws = Path(summary.workspace)
+    engine = np.stack([np.load(ws / "depth_engine" / f"{i:05d}.npy") for i in range(len(clip.depth))])
+    fused, rel, people = _global_scale_errors(clip, ws)
+    scale = np.exp(np.median(np.log(clip.depth[~people]) - np.log(engine[~people])))
+    rel_engine = np.abs(engine * scale - clip.depth) / clip.depth
+    print("static median rel: engine", np.median(rel_engine[~people]), "fused", np.median(rel[~people]))
+    assert np.median(rel[~people]) <= np.median(rel_engine[~people])
+    import cv2
+
+    found = np.stack([cv2.imread(str(ws / "people" / f"{i:05d}.png"), 0) > 127 for i in range(len(clip.depth))])
+    np.testing.assert_array_equal(fused[found], engine[found])  # the people it found are not averaged
+    cams = load_solve(ws).cameras
+    static = [~p for p in people]
+    assert temporal_consistency(list(fused), cams, static) < 0.5 * temporal_consistency(list(engine), cams, static)
+
+
 def test_rerun_reuses_every_stage_and_a_changed_option_recomputes_downstream_only(depth_run):
     clip, video, summary = depth_run
     ws = Path(summary.workspace)

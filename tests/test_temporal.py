@@ -30,3 +30,34 @@ def test_reprojection_disagreement_drops_points_outside():
     assert out.size < d.size
     with pytest.raises(ValueError):
         temporal_consistency([d], [cam_a, cam_b], [ids == 0])
+
+
+def test_fusion_averages_static_noise_and_leaves_people_alone(small_synth_clip):
+    from mcfx.engines.temporal import fuse_static_depth
+
+    clip = small_synth_clip
+    rng = np.random.default_rng(0)
+    noisy = {i: (clip.depth[i] * np.exp(rng.normal(0, 0.03, clip.depth[i].shape))).astype(np.float32)
+             for i in range(clip.n_frames)}
+    static = {i: clip.person_ids[i] == 0 for i in range(clip.n_frames)}
+    i = clip.n_frames // 2
+    fused = fuse_static_depth(i, noisy, clip.cameras, static, window=4, tolerance=0.1)
+    err = lambda d: np.median(np.abs(np.log(d) - np.log(clip.depth[i]))[static[i]])  # noqa: E731
+    assert err(fused) < 0.5 * err(noisy[i])  # 9 views of each static point: ~1/3 of the noise
+    np.testing.assert_array_equal(fused[~static[i]], noisy[i][~static[i]])  # moving people keep their depth
+    # with no neighbours, nothing changes
+    np.testing.assert_allclose(fuse_static_depth(i, {i: noisy[i]}, clip.cameras, static), noisy[i], rtol=1e-6)
+
+
+def test_fusion_ignores_neighbours_that_disagree(small_synth_clip):
+    """A neighbour whose depth is off by far more than the tolerance (an occluder, a bad frame) is left out."""
+    from mcfx.engines.temporal import fuse_static_depth
+
+    clip = small_synth_clip
+    i = 5
+    depths = {j: clip.depth[j].astype(np.float32) for j in range(i - 2, i + 3)}
+    depths[i + 1] = depths[i + 1] * 1.5  # log(1.5) = 0.41 > tolerance
+    static = {j: clip.person_ids[j] == 0 for j in depths}
+    fused = fuse_static_depth(i, depths, clip.cameras, static, window=2, tolerance=0.1)
+    rel = np.abs(fused - clip.depth[i]) / clip.depth[i]
+    assert np.median(rel[static[i]]) < 0.005

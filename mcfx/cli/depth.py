@@ -22,13 +22,15 @@ from mcfx.cli.common import clip_argument, emit, fps_option, make_progress, outp
 @click.option("--no-learned-people", is_flag=True, help="Do not run the learned person detector.")
 @click.option("--sources", "n_sources", type=click.IntRange(1, 10), default=3, show_default=True,
               help="Source frames fused per frame for depth from parallax.")
+@click.option("--temporal-window", type=click.IntRange(0, 30), default=4, show_default=True,
+              help="Average the static scene's depth over frames i-N..i+N with the camera poses (0: off).")
 @click.option("--long-side", type=click.IntRange(64, 4096), default=512, show_default=True,
               help="Working resolution (long side, rounded to multiples of 16).")
 @click.option("--max-frames", type=click.IntRange(2), default=None, help="Only the first N frames.")
 @fps_option
 @output_options
-def depth_command(clip, workspace, engine, weights, exports, mattes, no_learned_people, n_sources, long_side,
-                  max_frames, fps, quiet, as_json, force):
+def depth_command(clip, workspace, engine, weights, exports, mattes, no_learned_people, n_sources, temporal_window,
+                  long_side, max_frames, fps, quiet, as_json, force):
     """Dense depth for every frame of CLIP (a video file or a folder of images), people included.
 
     Writes depth/%05d.npy (float32 z-depth in the camera solve's units) into the workspace and the
@@ -39,7 +41,7 @@ def depth_command(clip, workspace, engine, weights, exports, mattes, no_learned_
 
     options = DepthOptions(engine=engine, weights=weights, long_side=long_side, fps=fps, mattes=mattes,
                            learned_people=not no_learned_people, n_sources=n_sources,
-                           exports=tuple(e.strip() for e in exports.split(",") if e.strip()),
+                           temporal_window=temporal_window, exports=tuple(e.strip() for e in exports.split(",") if e.strip()),
                            max_frames=max_frames, force=force)
     summary = run_depth(clip, workspace, options, make_progress(quiet, as_json))
     lines = [f"depth: {summary.frames} frames at {summary.working_size[0]}x{summary.working_size[1]} "

@@ -1,14 +1,22 @@
-"""Temporal consistency of a depth sequence: do static points keep their 3-D position from frame to frame?
+"""Temporal consistency of a depth sequence: measuring it, and enforcing it on the static scene.
 
-For each frame pair (i, i + gap), frame i's depth on static pixels is unprojected, moved into frame j's
+Measuring (`temporal_consistency`): do static points keep their 3-D position from frame to frame? For
+each frame pair (i, i + gap), frame i's depth on static pixels is unprojected, moved into frame j's
 camera with the poses, and its z compared with frame j's depth at the pixel it projects to. The figure is
 the median of ``|z_i->j - D_j| / D_j`` over all such points (0 = perfectly consistent). Depth must be in the
 cameras' units (as every engine's output is); a per-frame scale flicker shows up directly.
+
+Enforcing (`fuse_static_depth`): each frame's static pixels take the mean log depth of the neighbouring
+frames' static points that land on them with the poses and agree with the frame's own depth within a
+tolerance (occlusions, depth edges and moving people disagree and are left out). Why: per-frame
+depth from parallax and its completion are noisy in ways that differ from frame to frame (flow on
+repetitive texture, the ring around people), and averaging what several views say about the same
+static point removes that noise where it matters to editors: flicker.
 """
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -82,3 +90,53 @@ def temporal_consistency(
         )
     pooled = np.concatenate(all_d) if all_d else np.zeros(0)
     return float(np.median(pooled)) if pooled.size else float("nan")
+
+
+def splat_depth(depth_j: np.ndarray, camera_j: Camera, camera_i: Camera, static_j: np.ndarray) -> np.ndarray:
+    """Frame j's static points seen from camera i: (H, W) z-depth in i (nearest point per pixel), inf where
+    no point lands. depth_j, static_j: (H, W) of frame j; both frames share the image size."""
+    h, w = depth_j.shape
+    ys, xs = np.nonzero(static_j & np.isfinite(depth_j) & (depth_j > 0))
+    pts = backproject(depth_j, camera_j.K)[ys, xs]
+    uv, z = project(transform_points(relative_pose(camera_j, camera_i), pts), camera_i.K)
+    u, v = np.round(uv[:, 0]).astype(np.int64), np.round(uv[:, 1]).astype(np.int64)
+    ok = (z > 1e-9) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    idx, z = v[ok] * w + u[ok], z[ok]
+    order = np.lexsort((z, idx))  # by pixel, nearest first: the first entry of each pixel is what i sees
+    idx, z = idx[order], z[order]
+    first = np.ones(len(idx), bool)
+    first[1:] = idx[1:] != idx[:-1]
+    out = np.full(h * w, np.inf)
+    out[idx[first]] = z[first]
+    return out.reshape(h, w)
+
+
+def fuse_static_depth(
+    index: int,
+    depths: Mapping[int, np.ndarray],
+    cameras: Sequence[Camera],
+    static_masks: Mapping[int, np.ndarray],
+    window: int = 4,
+    tolerance: float = 0.1,
+) -> np.ndarray:
+    """Frame `index`'s depth (H, W) float32 with its static pixels averaged over frames index +- window.
+
+    depths, static_masks: frame -> (H, W) array for (at least) the frames of the window; cameras: every
+    frame's camera. A neighbour's point counts where its log depth is within `tolerance` of the frame's
+    own; the frame's own value always counts, so a pixel no neighbour confirms keeps it. Pixels outside
+    static_masks[index] (people) are returned unchanged.
+    """
+    own = depths[index].astype(np.float64)
+    log_own = np.log(own)
+    total, count = log_own.copy(), np.ones(own.shape)
+    for j in range(index - window, index + window + 1):
+        if j == index or j not in depths:
+            continue
+        z = splat_depth(depths[j], cameras[j], cameras[index], static_masks[j])
+        seen = np.isfinite(z)
+        log_z = np.log(np.where(seen, z, 1.0))
+        agree = seen & (np.abs(log_z - log_own) <= tolerance)
+        total += np.where(agree, log_z, 0.0)
+        count += agree
+    fused = np.where(static_masks[index], np.exp(total / count), own)
+    return fused.astype(np.float32)
