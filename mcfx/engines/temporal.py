@@ -101,13 +101,8 @@ def splat_depth(depth_j: np.ndarray, camera_j: Camera, camera_i: Camera, static_
     uv, z = project(transform_points(relative_pose(camera_j, camera_i), pts), camera_i.K)
     u, v = np.round(uv[:, 0]).astype(np.int64), np.round(uv[:, 1]).astype(np.int64)
     ok = (z > 1e-9) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
-    idx, z = v[ok] * w + u[ok], z[ok]
-    order = np.lexsort((z, idx))  # by pixel, nearest first: the first entry of each pixel is what i sees
-    idx, z = idx[order], z[order]
-    first = np.ones(len(idx), bool)
-    first[1:] = idx[1:] != idx[:-1]
     out = np.full(h * w, np.inf)
-    out[idx[first]] = z[first]
+    np.minimum.at(out, v[ok] * w + u[ok], z[ok])  # the nearest point per pixel is what camera i sees
     return out.reshape(h, w)
 
 
