@@ -125,3 +125,29 @@ def test_flow_motion_source_finds_a_mover_under_a_panning_camera():
     assert all(len(result.people[t]) == 1 for t in range(n))
     recall = np.mean([(result.mask(t) & truth[t]).sum() / truth[t].sum() for t in range(n)])
     assert recall > 0.6  # DIS follows the background on part of a small fast mover
+
+
+def test_static_scene_test_tells_flow_failures_from_moving_people(small_synth_clip):
+    """A background patch (as a flow failure on a wall would be) is explained by the static scene around it;
+    a walking person is not."""
+    from mcfx.people.motion import explained_by_static_scene
+
+    clip = small_synth_clip
+    people = clip.person_ids > 0
+    scene_depth = [np.where(p, 0, d).astype(np.float32) for p, d in zip(people, clip.depth)]
+    t = 8
+    ys, xs = np.nonzero(people[t])
+    walker = clip.person_ids[t] == clip.person_ids[t][ys[0], xs[0]]
+    assert walker.sum() > 150
+    assert not explained_by_static_scene(walker, t, clip.frames, clip.cameras, scene_depth)
+    # the same silhouette moved onto background the people never cover in frames t and t+3
+    free = ~(people[t] | people[t + 3])
+    for dx in range(-100, 101, 10):
+        moved = np.roll(walker, dx, axis=1)
+        if dx and not (moved & ~free).any() and not moved[:, :2].any() and not moved[:, -2:].any():
+            break
+    else:
+        pytest.skip("no free background for the patch in this clip")
+    assert explained_by_static_scene(moved, t, clip.frames, clip.cameras, scene_depth)
+    # without depth around the region the test cannot be made, so nothing is dropped
+    assert not explained_by_static_scene(moved, t, clip.frames, clip.cameras, [np.zeros_like(d) for d in scene_depth])

@@ -41,12 +41,16 @@ class Person:
 
 @dataclass(frozen=True)
 class SourceResult:
-    """What one source found in a clip: `people[i]` is the tuple of detections in frame i."""
+    """What one source found in a clip: `people[i]` is the tuple of detections in frame i.
+
+    scene_checked: the motion source's regions passed the static-scene test (cameras and depth were known).
+    """
 
     name: str
     people: tuple[tuple[Person, ...], ...]
     height: int
     width: int
+    scene_checked: bool = False
 
     def mask(self, i: int) -> np.ndarray:
         """Union of frame i's instance masks, (H, W) bool."""
@@ -66,11 +70,16 @@ class PeopleContext:
     """Arrays from other stages that some sources use; everything is optional.
 
     epipolar_confidence: per frame (H, W) float32 C_ep in [0, 1] (NaN = unknown), from the parallax stage.
+    cameras: per frame the solved camera (mcfx.geometry.Camera), and scene_depth: per frame (H, W) float32
+        confident D_pp (0 = none) — with both, the motion source drops regions that the static scene
+        around them explains (see `motion.explained_by_static_scene`).
     fps: frame rate (timestamps for video-mode detectors).
     on_frame: called once per processed frame by slow sources (progress reporting); None = nothing.
     """
 
     epipolar_confidence: Sequence[np.ndarray | None] | None = None
+    cameras: Sequence | None = None
+    scene_depth: Sequence[np.ndarray | None] | None = None
     fps: float = 24.0
     on_frame: Callable[[], None] | None = None
 

@@ -30,7 +30,13 @@ MOTION_SOURCES = ("motion",)
 class CombineParams:
     """dilate_px: radius of the final dilation (0 = none).
     tracking: association and gap filling of learned people.
-    motion_min_track / motion_min_coverage: how steady a motion-only track must be.
+    motion_min_track / motion_min_coverage: how steady a motion-only track must be (flow failures flicker).
+    motion_min_coverage_checked: the same when the motion source already dropped the regions the static
+        scene explains (`motion.explained_by_static_scene`): the persistence rule then only has to catch what
+        that test cannot, and a walker seen in 55-65 % of the frames of its track (intermittently off the
+        epipolar lines) is kept. With the test and 0.6 instead of 0.7 (masks against ground truth): the
+        small generated clip's motion-only IoU 0.36 -> 0.41 at the same precision; in the pipeline, DAVIS
+        lucia 0.79 -> 0.80 and parkour 0.75 -> 0.78.
     motion_max_overlap: motion regions overlapping learned people by more than this fraction are dropped.
     motion_min_aspect: least height / width of a motion-only region's box when a learned source ran (flow
         failures and misfit parallax on real footage form wide blobs; a walking or running person is upright).
@@ -40,6 +46,7 @@ class CombineParams:
     tracking: TrackingParams = field(default_factory=TrackingParams)
     motion_min_track: int = 5
     motion_min_coverage: float = 0.7
+    motion_min_coverage_checked: float = 0.6
     motion_max_overlap: float = 0.2
     motion_min_aspect: float = 1.0
 
@@ -122,8 +129,10 @@ def combine(results: Sequence[SourceResult], frames: Sequence[np.ndarray], param
                     p for r in motion for p in r.people[t]
                     if np.count_nonzero(p.mask & covered) <= params.motion_max_overlap * np.count_nonzero(p.mask)
                     and (not learned or _aspect(p.mask) >= params.motion_min_aspect)])
+            checked = all(r.scene_checked for r in motion)
             motion_params = replace(params.tracking, min_track_len=params.motion_min_track,
-                                    min_coverage=params.motion_min_coverage)
+                                    min_coverage=params.motion_min_coverage_checked if checked
+                                    else params.motion_min_coverage)
             moving = fill_gaps(assign_tracks(extra, motion_params), flow, motion_params)
             offset = 1 + max((p.track_id for f in tracked for p in f), default=-1)
             tracked = [list(a) + [replace(p, track_id=p.track_id + offset) for p in b] for a, b in zip(tracked, moving)]

@@ -4,7 +4,10 @@ A static scene point seen by a moving camera flows along its epipolar line; a mo
 parallax stage measures this as C_ep = max(0, 1 - (d_ep / e_t)^2), e_t = 2 px (official spec 3.2), where d_ep
 is the distance of the flowed point to its epipolar line. Connected regions of low C_ep that are the size and
 shape of a person are returned as people. This catches moving people a detector misses; it cannot see people
-who stand still (they obey the constraint). Without camera translation C_ep is undefined; `FlowMotionSource`
+who stand still (they obey the constraint). Flow also fails on static surfaces (repetitive stripes, plain
+walls), which then break the constraint too and persist like a person; with cameras and depth at hand, a
+region whose pixels reappear a few frames later where the static scene around it would put them is such a
+failure, not a person, and is dropped (`explained_by_static_scene`). Without camera translation C_ep is undefined; `FlowMotionSource`
 then explains the flow by one homography instead (static or panning camera).
 
 Inputs are plain arrays: per-frame C_ep maps (H, W) float32 in [0, 1], NaN where unknown.
@@ -105,6 +108,9 @@ class MotionSource:
     min_fill: float = 0.25
     max_border_span: float = 0.8
     smooth_px: int = 3
+    scene_gap: int = 3            # frames between the two views of the static-scene test
+    scene_ratio: float = 3.0      # region explained when its warp error <= this x the ring's median + 2 ...
+    scene_max_error: float = 8.0  # ... and <= this (grey levels)
     name: str = "motion"
 
     def detect(self, frames: Sequence[np.ndarray], context: PeopleContext) -> SourceResult:
@@ -115,11 +121,16 @@ class MotionSource:
         if len(maps) != len(frames):
             raise ValueError(f"{len(maps)} C_ep maps for {len(frames)} frames")
         h, w = frames[0].shape[:2]
+        check = context.cameras is not None and context.scene_depth is not None
         people = []
-        for c_ep in maps:
+        for t, c_ep in enumerate(maps):
             regions = motion_regions(c_ep, self) if c_ep is not None else []
+            if check:
+                regions = [(m, s) for m, s in regions if not explained_by_static_scene(
+                    m, t, frames, context.cameras, context.scene_depth, self.scene_gap, self.scene_ratio,
+                    self.scene_max_error)]
             people.append(tuple(Person(mask=m, score=s, source=self.name) for m, s in regions))
-        return SourceResult(self.name, tuple(people), h, w)
+        return SourceResult(self.name, tuple(people), h, w, scene_checked=check)
 
 
 def motion_regions(c_ep: np.ndarray, params: MotionSource = MotionSource()) -> list[tuple[np.ndarray, float]]:
@@ -154,6 +165,75 @@ def motion_regions(c_ep: np.ndarray, params: MotionSource = MotionSource()) -> l
         inside = np.nan_to_num(c[mask], nan=1.0)
         out.append((mask, float(np.clip(1.0 - inside.mean(), 0.0, 1.0))))
     return out
+
+
+def explained_by_static_scene(mask: np.ndarray, t: int, frames: Sequence[np.ndarray], cameras: Sequence,
+                              scene_depth: Sequence[np.ndarray | None], gap: int = 3, ratio: float = 3.0,
+                              max_error: float = 8.0, ring_px: int = 8) -> bool:
+    """Whether region `mask` (H, W) bool of frame t is static scene whose flow failed, not a moving person.
+
+    The region is moved `gap` frames on (back, at the clip's end) as if it were the surface around it (a
+    plane fitted to the confident D_pp in a ring around it), and the ring by its own D_pp. A static surface lands
+    where the scene around it does: its mean absolute grey error is at most `ratio` x the ring's + 2 grey
+    levels, and never above `max_error`. A person has moved. Measured: moving people
+    (generated walkers, the bedroom children) 9.5-82 grey levels, flow-failure regions on the bedroom's
+    striped wall 0.6-4.4, while rings around walkers (occlusions at their edges) reached 44, hence the
+    cap. False when the test cannot be made (no depth around the region, no second frame).
+    """
+    n = len(frames)
+    s = t + gap if t + gap < n else t - gap
+    depth = scene_depth[t]
+    if s < 0 or depth is None or cameras[t] is None or cameras[s] is None:
+        return False
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ring_px + 1, 2 * ring_px + 1))
+    ring = cv2.dilate(mask.astype(np.uint8), kernel).astype(bool) & ~mask & (depth > 0)
+    if ring.sum() < 50:
+        return False
+    grey_t = cv2.cvtColor(np.asarray(frames[t]), cv2.COLOR_RGB2GRAY).astype(np.float32)
+    grey_s = cv2.cvtColor(np.asarray(frames[s]), cv2.COLOR_RGB2GRAY).astype(np.float32)
+    e_region = _warp_error(mask, _surface_depth(ring, depth), grey_t, grey_s, cameras[t], cameras[s])
+    e_ring = _warp_error(ring, depth, grey_t, grey_s, cameras[t], cameras[s])
+    if not (np.isfinite(e_region) and np.isfinite(e_ring)):
+        return False
+    return e_region <= min(ratio * e_ring + 2.0, max_error)
+
+
+def _surface_depth(ring: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """(H, W) depth of the plane through the ring's D_pp: inverse depth is affine in the pixel coordinates
+    for a plane, so fit 1/z = a u + b v + c (least squares, refit on the better half of the residuals)."""
+    h, w = depth.shape
+    ys, xs = np.nonzero(ring)
+    A = np.stack([xs / w, ys / h, np.ones(len(xs))], axis=1)
+    inv = 1.0 / depth[ys, xs].astype(np.float64)
+    coef = np.linalg.lstsq(A, inv, rcond=None)[0]
+    res = np.abs(A @ coef - inv)
+    keep = res <= np.median(res)
+    if keep.sum() >= 3:
+        coef = np.linalg.lstsq(A[keep], inv[keep], rcond=None)[0]
+    v, u = np.mgrid[0:h, 0:w]
+    plane = coef[0] * u / w + coef[1] * v / h + coef[2]
+    fallback = 1.0 / float(np.median(depth[ring]))
+    return 1.0 / np.where(plane > 1e-6, plane, fallback)
+
+
+def _warp_error(pixels: np.ndarray, depth: np.ndarray, grey_t: np.ndarray, grey_s: np.ndarray, cam_t, cam_s) -> float:
+    """Mean |grey_t - grey_s| over `pixels` of frame t moved into frame s at `depth` (NaN when fewer than 20
+    land inside frame s)."""
+    from mcfx.geometry import backproject, project, relative_pose, transform_points
+
+    h, w = grey_t.shape
+    ys, xs = np.nonzero(pixels)
+    pts = backproject(depth, cam_t.K)[ys, xs]
+    uv, z = project(transform_points(relative_pose(cam_t, cam_s), pts), cam_s.K)
+    ok = (z > 1e-9) & (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)
+    if ok.sum() < 20:
+        return float("nan")
+    u, v = uv[ok, 0], uv[ok, 1]
+    x0, y0 = np.minimum(u.astype(int), w - 2), np.minimum(v.astype(int), h - 2)
+    fx, fy = u - x0, v - y0  # bilinear sampling (cv2.remap limits maps to < 32767 rows)
+    sampled = ((1 - fy) * ((1 - fx) * grey_s[y0, x0] + fx * grey_s[y0, x0 + 1])
+               + fy * ((1 - fx) * grey_s[y0 + 1, x0] + fx * grey_s[y0 + 1, x0 + 1]))
+    return float(np.mean(np.abs(sampled - grey_t[ys[ok], xs[ok]])))
 
 
 def flow_confidence_maps(frames: Sequence[np.ndarray], backend=None, gap: int = 2,

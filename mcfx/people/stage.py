@@ -194,6 +194,8 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
     stage_params = {"sources": names, "mattes": mattes_key, "combine": asdict(params), "version": 2,
                     "motion_from": ("parallax" if have_parallax else "flow") if "motion" in names else None}
     uses_parallax = "motion" in names and have_parallax
+    if uses_parallax:
+        stage_params["motion_scene_check"] = True  # motion regions the static scene explains are dropped
     stage = ws.stage(stage_name, stage_params, depends_on=["parallax"] if uses_parallax else [],
                      outputs=["people", "people_preview.mp4"])
     out_dir = ws.path / "people"
@@ -205,10 +207,16 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
         raise McfxError("no people source to run", "pass --mattes, or --sources learned,motion")
     context = PeopleContext(fps=ws.fps)
     if any(isinstance(s, MotionSource) for s in built):
-        maps = []
+        from mcfx.cameras import load_solve
+
+        maps, depth = [], []
         for i in range(n):
-            maps.append(ws.load_parallax(i).get("epipolar_confidence") if ws.parallax_path(i).exists() else None)
-        context = PeopleContext(epipolar_confidence=maps, fps=ws.fps)
+            pp = ws.load_parallax(i) if ws.parallax_path(i).exists() else {}
+            maps.append(pp.get("epipolar_confidence"))
+            d, c = pp.get("depth_unmasked", pp.get("depth")), pp.get("confidence_unmasked", pp.get("confidence"))
+            depth.append(np.where(c >= 0.25, d, 0).astype(np.float32) if d is not None and c is not None else None)
+        cameras = load_solve(ws.path).cameras if (ws.path / "cameras.json").exists() else None
+        context = PeopleContext(epipolar_confidence=maps, cameras=cameras, scene_depth=depth, fps=ws.fps)
     stage.begin(force=force)
     # The slow learned sources are cached apart from the stage, so a second pass (after parallax, adding the
     # motion source) or changed combination parameters do not run the detector again.
