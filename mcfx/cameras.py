@@ -42,6 +42,8 @@ from mcfx.progress import Progress
 log = logging.getLogger(__name__)
 
 INVALID_ID = np.iinfo(np.uint64).max  # pycolmap's INVALID_POINT3D_ID
+FOCAL_PROFILE_FACTORS = (0.7, 1.4)  # focal held at these multiples of the refit one ...
+FOCAL_PROFILE_MARGIN = 1.1          # ... must fit this much worse for the focal to count as determined
 SOLVER_VERSION = 7  # bump when the solve changes its results (invalidates cached cameras)
 CAMERAS_JSON, SPARSE_NPZ = "cameras.json", "sparse.npz"
 
@@ -136,10 +138,22 @@ class AttemptReport:
     min_points_per_frame: int
     seconds: float
     failed: tuple[str, ...]
+    # keyframe model's median point reprojection error at the refit focal, and re-adjusted with the focal held at
+    # 0.7 x and 1.4 x of it (`_focal_profile`): nearly equal errors = the footage does not pin the focal
+    model_error_px: float = float("nan")
+    focal_profile_px: tuple[float, float] = (float("nan"), float("nan"))
 
     @property
     def passed(self) -> bool:
         return not self.failed
+
+    @property
+    def focal_determined(self) -> bool | None:
+        """Whether a focal 30-40 % off fits the keyframe model clearly (10 %) worse; None when not measured."""
+        if not np.isfinite(self.model_error_px):
+            return None
+        worse = [e if np.isfinite(e) else np.inf for e in self.focal_profile_px]
+        return bool(min(worse) > FOCAL_PROFILE_MARGIN * self.model_error_px)
 
 
 @dataclass(frozen=True)
@@ -154,6 +168,7 @@ class SolveDiagnostics:
     chosen_attempt: str
     agreement: dict                   # {"with", "focal_rel", "path_rel"}
     seconds: float
+    focal_determined: bool | None = None  # False: the footage does not pin the focal (see AttemptReport)
 
     def to_dict(self) -> dict:
         """JSON-safe dict (NaN -> None, so the file stays strict JSON)."""
@@ -288,7 +303,8 @@ class CameraSolve:
         if d is not None:
             out.update({"verdict": d.verdict, "mean_reprojection_error_px": d.mean_reprojection_error_px,
                         "median_triangulation_angle_deg": d.median_tri_angle_deg, "k1": d.k1,
-                        "attempt": d.chosen_attempt, "agreement": d.agreement, "seconds": d.seconds})
+                        "attempt": d.chosen_attempt, "agreement": d.agreement, "seconds": d.seconds,
+                        "focal_determined": d.focal_determined})
         return out
 
     @classmethod
@@ -321,10 +337,13 @@ def _diagnostics_from_dict(d: dict) -> SolveDiagnostics | None:
                                  p["n_pairs"], p["n_matches"])
         nan = float("nan")
         attempts = tuple(AttemptReport(**{**{k: (nan if v is None else v) for k, v in a.items()},
-                                          "failed": tuple(a["failed"])}) for a in d["attempts"])
+                                          "failed": tuple(a["failed"]),
+                                          "focal_profile_px": tuple(nan if v is None else v for v in
+                                                                    a.get("focal_profile_px", (nan, nan)))})
+                         for a in d["attempts"])
         return SolveDiagnostics(d["verdict"], d["focal"], d["k1"], d["mean_reprojection_error_px"],
                                 d["median_tri_angle_deg"], parallax, attempts, d["chosen_attempt"],
-                                d["agreement"], d["seconds"])
+                                d["agreement"], d["seconds"], d.get("focal_determined"))
     except (KeyError, TypeError):
         return None  # diagnostics are informative only
 
@@ -625,6 +644,8 @@ def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, opt
         pycolmap.bundle_adjustment(rec, ba)
     cam = rec.cameras[cam.camera_id]
     f = float(cam.params[0])
+    model_error = _median_point_error(rec)
+    profile = _focal_profile(rec, cam.camera_id, ba, scratch)
     # COLMAP pixel centres sit at +0.5; ours at integer coordinates.
     K = np.array([[f, 0, cam.params[1] - 0.5], [0, f, cam.params[2] - 0.5], [0, 0, 1.0]])
 
@@ -708,8 +729,46 @@ def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, opt
         failed.append(f"focal {f:.0f} px is implausible")
     res.report = report(n_registered=n_reg, focal=f, focal_radial=focal_radial, k1=k1, median_tri_angle_deg=tri,
                         mean_reprojection_error_px=float(all_err.mean()) if len(all_err) else float("nan"),
-                        min_points_per_frame=int(min(counts)) if counts else 0, failed=tuple(failed))
+                        min_points_per_frame=int(min(counts)) if counts else 0, failed=tuple(failed),
+                        model_error_px=model_error, focal_profile_px=profile)
     return res
+
+
+def _focal_profile(rec, camera_id: int, ba, scratch: "_Scratch") -> tuple[float, float]:
+    """Mean reprojection errors of the keyframe model re-adjusted (poses and points) with the focal held at
+    each of FOCAL_PROFILE_FACTORS x the refit focal (median over points of their reprojection error). Why:
+    attempts from different starts can agree only because the refit drifts the same way; a flat profile
+    says the footage does not pin the focal."""
+    import pycolmap
+
+    f = float(rec.cameras[camera_id].params[0])
+    held = pycolmap.BundleAdjustmentOptions()
+    held.refine_focal_length = False
+    held.refine_principal_point = False
+    held.refine_extra_params = False
+    held.print_summary = False
+    held.ceres.solver_options.num_threads = ba.ceres.solver_options.num_threads
+    out = []
+    for factor in FOCAL_PROFILE_FACTORS:
+        trial = pycolmap.Reconstruction(rec)
+        cam = trial.cameras[camera_id]
+        params = np.array(cam.params, dtype=np.float64)
+        params[0] = factor * f
+        cam.params = params
+        trial.cameras[camera_id] = cam
+        with scratch.quiet():
+            pycolmap.bundle_adjustment(trial, held)
+        e = _median_point_error(trial)
+        out.append(e if np.isfinite(e) else float("inf"))
+    return tuple(out)
+
+
+def _median_point_error(rec) -> float:
+    """Median over the model's points of their mean reprojection error (px): robust to the few points a
+    held-focal re-adjustment can throw far off."""
+    rec.update_point_3d_errors()
+    errors = [p.error for p in rec.points3D.values()]
+    return float(np.median(errors)) if errors else float("nan")
 
 
 def _nearest(sorted_keys: list[int], i: int, per_side: int) -> list[int]:
@@ -905,9 +964,16 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
             median_tri_angle_deg=best.report.median_tri_angle_deg, parallax=parallax, attempts=reports,
             chosen_attempt=best.report.name,
             agreement={"with": other.report.name, "focal_rel": frel, "path_rel": prel},
-            seconds=time.perf_counter() - t0)
+            seconds=time.perf_counter() - t0, focal_determined=best.report.focal_determined)
         progress.message(f"cameras: trusted solve ({best.report.name}, agrees with {other.report.name}: "
                          f"focal {frel:.1%}, path {prel:.2%}); {best.report.n_registered}/{n} frames registered")
+        if diag.focal_determined is False:
+            lo, hi = best.report.focal_profile_px
+            progress.message(
+                f"cameras: warning: the footage does not pin the focal length (reprojection error "
+                f"{best.report.model_error_px:.3f} px at {best.report.focal:.0f} px, {lo:.3f} / {hi:.3f} px with the "
+                f"focal held {FOCAL_PROFILE_FACTORS[0]:g}x / {FOCAL_PROFILE_FACTORS[1]:g}x): poses are consistent, "
+                "but the depth relief scales with a focal the clip cannot confirm")
         return _to_solve(best, n, w, h, fps, diag)
     finally:
         shutil.rmtree(root, ignore_errors=True)

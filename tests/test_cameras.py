@@ -93,6 +93,22 @@ def test_settled_attempts_start_from_the_best_refit_focal():
     assert _settled_attempts([_result("a", 480.0, 0.9, ("no model",))], tried[:1], 512) == []
 
 
+def test_focal_determined_needs_a_clearly_worse_fit_at_other_focals():
+    base = _result("a", 700.0, 0.3).report
+    flat = dataclasses.replace(base, model_error_px=0.316, focal_profile_px=(0.319, 0.314))  # lucia's numbers
+    sharp = dataclasses.replace(base, model_error_px=0.244, focal_profile_px=(0.349, 0.321))  # a generated clip
+    diverged = dataclasses.replace(base, model_error_px=0.4, focal_profile_px=(float("inf"), 0.9))
+    assert flat.focal_determined is False and sharp.focal_determined is True and diverged.focal_determined is True
+    assert base.focal_determined is None  # not measured
+    # the flag survives the cameras.json round trip
+    from mcfx.cameras import _diagnostics_from_dict, ParallaxCheck, SolveDiagnostics
+
+    diag = SolveDiagnostics("trusted", 700.0, 0.0, 0.3, 6.0, ParallaxCheck(5.0, 0.6, (8,), 1, 100), (flat,),
+                            "a", {"with": "b", "focal_rel": 0.01, "path_rel": 0.01}, 1.0, focal_determined=False)
+    back = _diagnostics_from_dict(json.loads(json.dumps(diag.to_dict())))
+    assert back.focal_determined is False and back.attempts[0].focal_profile_px == (0.319, 0.314)
+
+
 def settled_focal(attempts: list[Attempt]) -> float:
     return attempts[0].focal_factor * 512
 
@@ -154,6 +170,7 @@ def test_synthetic_clip_every_frame_registers_and_matches_ground_truth(synth_cli
     assert err.max() < 0.01, err.max()
     assert solve.diagnostics.verdict == "trusted"
     assert abs(solve.cameras[0].K[0, 0] / synth_clip.K[0, 0] - 1) < 0.03
+    assert solve.diagnostics.focal_determined is True  # a room seen from a moving camera pins the focal
     # rotations agree too (after the same alignment the relative rotations must match)
     for i in range(0, n - 5, 5):
         rel_est = solve.cameras[i + 5].world_to_cam[:3, :3] @ solve.cameras[i].world_to_cam[:3, :3].T

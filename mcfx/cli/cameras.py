@@ -37,6 +37,8 @@ def cameras_command(clip, workspace, fps, long_side, max_frames, n_candidates, q
         f"focal length {summary['focal_px']:.1f} px at {solve.width}x{solve.height}"
         + (f", mean reprojection error {d.mean_reprojection_error_px:.2f} px, "
            f"median triangulation angle {d.median_tri_angle_deg:.1f} deg" if d else ""),
+        *(["warning: the footage does not pin the focal length (the fit hardly changes from 0.7x to 1.4x of "
+            "it), so depth relief is uncertain"] if d is not None and d.focal_determined is False else []),
         f"pairs: {len(chosen)} in {ws.path / 'pairs.json'}"
         + (f"; frames without a valid pair: {cameras.format_frame_ranges(unpaired)}" if unpaired else ""),
         f"time {summary['seconds_total']:.1f} s"
