@@ -375,6 +375,8 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
         have_parallax = True
         try:
             solve, _ = solve_and_pair(ws, options, progress)
+            if solve.diagnostics is not None and solve.diagnostics.focal_determined is False:
+                verdict = "solved (the footage does not pin the focal length: depth relief is uncertain)"
         except NoParallaxError as err:
             if options.weights is None and checkpoints.find_installed(3) is None:
                 raise NoParallaxError(err.problem, (err.hint + "; " if err.hint else "") +
