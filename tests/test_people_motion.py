@@ -130,16 +130,17 @@ def test_flow_motion_source_finds_a_mover_under_a_panning_camera():
 def test_static_scene_test_tells_flow_failures_from_moving_people(small_synth_clip):
     """A background patch (as a flow failure on a wall would be) is explained by the static scene around it;
     a walking person is not."""
-    from mcfx.people.motion import explained_by_static_scene
+    from mcfx.people.motion import explained_by_static_scene, grey_frames
 
     clip = small_synth_clip
     people = clip.person_ids > 0
     scene_depth = [np.where(p, 0, d).astype(np.float32) for p, d in zip(people, clip.depth)]
+    grey = grey_frames(clip.frames)
     t = 8
     ys, xs = np.nonzero(people[t])
     walker = clip.person_ids[t] == clip.person_ids[t][ys[0], xs[0]]
     assert walker.sum() > 150
-    assert not explained_by_static_scene(walker, t, clip.frames, clip.cameras, scene_depth)
+    assert not explained_by_static_scene(walker, t, grey, clip.cameras, scene_depth)
     # the same silhouette moved onto background the people never cover in frames t and t+3
     free = ~(people[t] | people[t + 3])
     for dx in range(-100, 101, 10):
@@ -148,6 +149,6 @@ def test_static_scene_test_tells_flow_failures_from_moving_people(small_synth_cl
             break
     else:
         pytest.skip("no free background for the patch in this clip")
-    assert explained_by_static_scene(moved, t, clip.frames, clip.cameras, scene_depth)
+    assert explained_by_static_scene(moved, t, grey, clip.cameras, scene_depth)
     # without depth around the region the test cannot be made, so nothing is dropped
-    assert not explained_by_static_scene(moved, t, clip.frames, clip.cameras, [np.zeros_like(d) for d in scene_depth])
+    assert not explained_by_static_scene(moved, t, grey, clip.cameras, [np.zeros_like(d) for d in scene_depth])

@@ -109,7 +109,7 @@ class MotionSource:
     max_border_span: float = 0.8
     smooth_px: int = 3
     scene_gap: int = 3            # frames between the two views of the static-scene test
-    scene_ratio: float = 3.0      # region explained when its warp error <= this x the ring's median + 2 ...
+    scene_ratio: float = 3.0      # region explained when its warp error <= this x the ring's + 2 ...
     scene_max_error: float = 8.0  # ... and <= this (grey levels)
     name: str = "motion"
 
@@ -122,12 +122,13 @@ class MotionSource:
             raise ValueError(f"{len(maps)} C_ep maps for {len(frames)} frames")
         h, w = frames[0].shape[:2]
         check = context.cameras is not None and context.scene_depth is not None
+        grey = grey_frames(frames) if check else None
         people = []
         for t, c_ep in enumerate(maps):
             regions = motion_regions(c_ep, self) if c_ep is not None else []
             if check:
                 regions = [(m, s) for m, s in regions if not explained_by_static_scene(
-                    m, t, frames, context.cameras, context.scene_depth, self.scene_gap, self.scene_ratio,
+                    m, t, grey, context.cameras, context.scene_depth, self.scene_gap, self.scene_ratio,
                     self.scene_max_error)]
             people.append(tuple(Person(mask=m, score=s, source=self.name) for m, s in regions))
         return SourceResult(self.name, tuple(people), h, w, scene_checked=check)
@@ -167,7 +168,12 @@ def motion_regions(c_ep: np.ndarray, params: MotionSource = MotionSource()) -> l
     return out
 
 
-def explained_by_static_scene(mask: np.ndarray, t: int, frames: Sequence[np.ndarray], cameras: Sequence,
+def grey_frames(frames: Sequence[np.ndarray]) -> list[np.ndarray]:
+    """(H, W) uint8 grey versions of RGB frames (a third of the frames' memory), for `explained_by_static_scene`."""
+    return [cv2.cvtColor(np.asarray(f), cv2.COLOR_RGB2GRAY) for f in frames]
+
+
+def explained_by_static_scene(mask: np.ndarray, t: int, grey: Sequence[np.ndarray], cameras: Sequence,
                               scene_depth: Sequence[np.ndarray | None], gap: int = 3, ratio: float = 3.0,
                               max_error: float = 8.0, ring_px: int = 8) -> bool:
     """Whether region `mask` (H, W) bool of frame t is static scene whose flow failed, not a moving person.
@@ -180,7 +186,7 @@ def explained_by_static_scene(mask: np.ndarray, t: int, frames: Sequence[np.ndar
     striped wall 0.6-4.4, while rings around walkers (occlusions at their edges) reached 44, hence the
     cap. False when the test cannot be made (no depth around the region, no second frame).
     """
-    n = len(frames)
+    n = len(grey)
     s = t + gap if t + gap < n else t - gap
     depth = scene_depth[t]
     if s < 0 or depth is None or cameras[t] is None or cameras[s] is None:
@@ -189,8 +195,7 @@ def explained_by_static_scene(mask: np.ndarray, t: int, frames: Sequence[np.ndar
     ring = cv2.dilate(mask.astype(np.uint8), kernel).astype(bool) & ~mask & (depth > 0)
     if ring.sum() < 50:
         return False
-    grey_t = cv2.cvtColor(np.asarray(frames[t]), cv2.COLOR_RGB2GRAY).astype(np.float32)
-    grey_s = cv2.cvtColor(np.asarray(frames[s]), cv2.COLOR_RGB2GRAY).astype(np.float32)
+    grey_t, grey_s = grey[t].astype(np.float32), grey[s].astype(np.float32)
     e_region = _warp_error(mask, _surface_depth(ring, depth), grey_t, grey_s, cameras[t], cameras[s])
     e_ring = _warp_error(ring, depth, grey_t, grey_s, cameras[t], cameras[s])
     if not (np.isfinite(e_region) and np.isfinite(e_ring)):
