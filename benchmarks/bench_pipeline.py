@@ -1,9 +1,12 @@
 """`mcfx depth` stage by stage on a generated clip: seconds per stage and per frame, plus accuracy.
 
-    python benchmarks/bench_pipeline.py [--frames 60] [--size 512x288]
+    python benchmarks/bench_pipeline.py [--clip seed3|demo] [--frames 60] [--size 512x288]
 
 Prints a markdown table of every stage's wall time (from the pipeline's own progress timings) and the
-depth accuracy against the generator's exact ground truth (one scale for the whole clip). Timings on a
+depth accuracy against the generator's exact ground truth (one scale for the whole clip), for the final
+`depth/` and for the engine's output before temporal fusion (`depth_engine/`), with temporal consistency
+for the next frame and for the frame 10 on. `--clip demo` is the README demo clip's scene
+(`examples/make_demo.py`), `seed3` another generated clip (two walkers, one person standing still). Timings on a
 shared 2-core machine are noisy: compare rows of one run, not numbers across runs.
 """
 
@@ -13,8 +16,11 @@ import argparse
 import tempfile
 from pathlib import Path
 
+import cv2
 import numpy as np
 
+from mcfx.cameras import load_solve
+from mcfx.engines.temporal import temporal_consistency
 from mcfx.metrics import clip_metrics
 from mcfx.pipeline import DepthOptions, run_depth
 from mcfx.synth import SceneConfig, generate_clip
@@ -25,15 +31,25 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=60)
     parser.add_argument("--size", default="512x288")
     parser.add_argument("--engine", default="geometric")
+    parser.add_argument("--clip", choices=("seed3", "demo"), default="seed3")
     args = parser.parse_args()
     width, height = (int(v) for v in args.size.split("x"))
-    clip = generate_clip(SceneConfig(n_frames=args.frames, width=width, height=height, seed=3, n_people=2,
-                                     static_people=1))
+    if args.clip == "demo":
+        config = _demo_module().demo_config(argparse.Namespace(frames=args.frames, width=width, height=height, seed=0))
+    else:
+        config = SceneConfig(n_frames=args.frames, width=width, height=height, seed=3, n_people=2, static_people=1)
+    clip = generate_clip(config)
     with tempfile.TemporaryDirectory() as tmp:
         video = Path(tmp) / "clip.mp4"
         clip.write_video(video)
         summary = run_depth(video, Path(tmp) / "ws", DepthOptions(engine=args.engine))
-        pred = np.stack([np.load(Path(summary.workspace) / "depth" / f"{i:05d}.npy") for i in range(args.frames)])
+        ws = Path(summary.workspace)
+        outputs = {sub: np.stack([np.load(ws / sub / f"{i:05d}.npy") for i in range(args.frames)])
+                   for sub in ("depth", "depth_engine")}
+        cams = load_solve(ws).cameras
+        found = [~(cv2.imread(str(ws / "people" / f"{i:05d}.png"), cv2.IMREAD_GRAYSCALE) > 127)
+                 for i in range(args.frames)]
+    pred = outputs["depth"]
     n = args.frames
     print(f"### `mcfx depth` on a generated clip ({n} frames, {width}x{height}, engine {summary.engine})\n")
     print("| stage | seconds | s/frame |\n|---|---|---|")
@@ -42,16 +58,30 @@ def main() -> None:
             stage = f"&nbsp;&nbsp;{stage}"
         print(f"| {stage} | {seconds:.1f} | {seconds / n:.2f} |")
     people = clip.person_ids > 0
-    scale = np.exp(np.median(np.log(clip.depth[~people]) - np.log(pred[~people])))
-    rel = np.abs(pred * scale - clip.depth) / clip.depth
-    m = clip_metrics(pred, clip.depth, people)
-    print(f"\nregistered {summary.registered}/{n}, parallax coverage {summary.parallax_coverage:.1%}, "
-          f"temporal consistency {summary.temporal_consistency:.2%}")
-    print(f"median relative error (one scale per clip): environment {np.median(rel[~people]):.2%}, "
-          f"people {np.median(rel[people]):.2%}")
-    print("| si-full | si-env | si-hum | si-intra | si-inter | RMSE | Rel |\n|---|---|---|---|---|---|---|")
-    print(f"| {m.si_full:.3f} | {m.si_env:.3f} | {m.si_hum:.3f} | {m.si_intra:.3f} | {m.si_inter:.3f} | "
-          f"{m.rmse:.3f} | {m.rel:.3f} |")
+    print(f"\nregistered {summary.registered}/{n}, focal {summary.focal_px:.0f} px (true {clip.K[0, 0]:.0f}), "
+          f"parallax coverage {summary.parallax_coverage:.1%}\n")
+    print("| depth | environment: median rel. error | environment: p90 | people: median rel. error | si-full | "
+          "si-env | si-hum | si-intra | si-inter | RMSE | Rel | temporal consistency (next frame / 10 frames on) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for sub, pred in outputs.items():
+        scale = np.exp(np.median(np.log(clip.depth[~people]) - np.log(pred[~people])))
+        rel = np.abs(pred * scale - clip.depth) / clip.depth
+        m = clip_metrics(pred, clip.depth, people)
+        tc = [temporal_consistency(list(pred), cams, found, gap=g) for g in (1, 10)]
+        print(f"| `{sub}/` | {np.median(rel[~people]):.2%} | {np.percentile(rel[~people], 90):.2%} | "
+              f"{np.median(rel[people]):.2%} | {m.si_full:.3f} | {m.si_env:.3f} | {m.si_hum:.3f} | {m.si_intra:.3f} | "
+              f"{m.si_inter:.3f} | {m.rmse:.3f} | {m.rel:.3f} | {tc[0]:.2%} / {tc[1]:.2%} |")
+
+
+def _demo_module():
+    """examples/make_demo.py (not a package), for the demo clip's scene configuration."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "make_demo.py"
+    spec = importlib.util.spec_from_file_location("make_demo", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 if __name__ == "__main__":
