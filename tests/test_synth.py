@@ -314,3 +314,145 @@ def test_foreground_objects_occlude_people():
     ankles = [names.index("right_ankle"), names.index("left_ankle")]
     assert cluttered.joint_visible[:, :, ankles].sum() < open_room.joint_visible[:, :, ankles].sum()
     assert (cluttered.person_ids > 0).sum() < (open_room.person_ids > 0).sum()
+
+
+# --- room size, mural, person scale, camera modes, the camera family ---------------------------------------
+
+# Recorded with the generator as it was before room_width / room_depth / back_wall / person_scale existed
+# (SceneConfig(n_frames=6, width=128, height=72, seed=s)): the geometry (room size, vertex sums, camera
+# translations, joints) must come out the same to float precision, the rendered frames to GL precision.
+PRE_FIELDS_REFERENCE = {
+    0: dict(room=(7.467686549533761, 6.378569025103113, 2.9203632347567887), n_static=6240,
+            vsum=(-8055.981122, 5130.604847, 27910.16385, 0.0, 0.0, 0.0, -15827.218859, 2358.70316, -3116.915929,
+                  2483.11807, 3017.687195, 2776.816428, 6750900.0, 5832.0, 0.0),
+            t0=(-0.731308965, 1.54107543, -0.155752271), t5=(0.949548864, 1.600588931, -0.310045834),
+            jsum=1036.593568635, fmean=(97.0237, 92.2535, 81.7112), dmean=5.03955),
+    1: dict(room=(6.798246870241721, 6.405947986822829, 2.8030530639569666), n_static=5412,
+            vsum=(-3654.074667, 4458.921587, 28780.895624, 0.0, 0.0, 0.0, 12410.705451, 4881.677814, -11948.776233,
+                  2739.038735, 2246.401317, 1994.179502, 5788488.0, 5004.0, 0.0),
+            t0=(0.562861909, 1.321211537, -0.301703395), t5=(-1.107365481, 1.345090437, -0.563610961),
+            jsum=1114.569272399, fmean=(99.2811, 80.1762, 70.7618), dmean=5.05409),
+}
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_new_fields_at_defaults_reproduce_old_clips(seed):
+    cfg = SceneConfig(n_frames=6, width=128, height=72, seed=seed, room_width=None, room_depth=None,
+                      back_wall="plaster", person_scale=1.0)
+    assert cfg == SceneConfig(n_frames=6, width=128, height=72, seed=seed)
+    ref = PRE_FIELDS_REFERENCE[seed]
+    clip = generate_clip(cfg)
+    scene = clip.scene
+    assert scene.room == ref["room"] and scene.corridor == CORRIDOR_Z
+    assert len(scene.static_vertices) == ref["n_static"]
+    assert np.allclose(scene.static_vertices.astype(np.float64).sum(0), ref["vsum"], rtol=1e-9, atol=2e-6)
+    assert np.allclose(clip.world_to_cam[0, :3, 3], ref["t0"], atol=1e-8)
+    assert np.allclose(clip.world_to_cam[5, :3, 3], ref["t5"], atol=1e-8)
+    assert clip.joints3d.sum() == pytest.approx(ref["jsum"], rel=1e-10)
+    assert np.allclose(clip.frames.reshape(-1, 3).mean(0), ref["fmean"], atol=0.05)
+    assert clip.depth.mean() == pytest.approx(ref["dmean"], abs=1e-4)
+
+
+def test_cache_keys_unchanged_by_new_fields():
+    """Configs that do not use the new fields hash as before (tests/.cache file names stay the same)."""
+    cfg = SceneConfig(n_frames=60, width=512, height=288, seed=0, n_people=2, static_people=0)
+    assert cfg.key(include_source=False) == "35f4eec83ae4c26c"
+    assert SceneConfig(room_depth=8.0).key() != SceneConfig().key()
+    assert SceneConfig(back_wall="mural").key(include_source=False) != SceneConfig().key(include_source=False)
+
+
+def test_new_fields_validated():
+    for bad in (dict(room_depth=3.5), dict(room_width=3.0), dict(room_depth=25.0), dict(back_wall="brick"),
+                dict(person_scale=2.0), dict(person_scale=0.1), dict(room_depth=5.0, foreground_objects=1),
+                dict(room_width=4.5, foreground_objects=1)):
+        with pytest.raises(ValueError):
+            SceneConfig(**bad)
+    SceneConfig(room_width=4.0, room_depth=4.0)
+    SceneConfig(room_width=5.0, room_depth=5.5, foreground_objects=2)
+
+
+@pytest.mark.parametrize("size", [(8.0, 11.0), (4.0, 4.0)])
+def test_room_size_back_wall_depth(size):
+    """A lateral clip in a room of a given size looks at the back wall at about room depth - camera z; the
+    corridor, furniture and people stay inside the room and nobody's lane touches furniture."""
+    from mcfx.synth.scene import build_scene
+
+    W, D = size
+    clip = generate_clip(SceneConfig(n_frames=1, width=160, height=90, seed=1, n_people=0, camera_motion="lateral",
+                                     room_width=W, room_depth=D))
+    assert clip.scene.room[:2] == (W, D)
+    h, w = clip.height, clip.width
+    centre = clip.background_depth[0, h // 2 - 9:h // 2 + 9, w // 2 - 16:w // 2 + 16]
+    expected = D - clip.cameras[0].center[2]
+    assert abs(np.percentile(centre, 90) - expected) < 0.03 * expected
+    assert abs(np.median(centre) - expected) < 0.08 * expected  # low furniture stands in front of the wall
+    for seed in range(4):
+        scene = build_scene(SceneConfig(seed=seed, n_people=4, static_people=3, room_width=W, room_depth=D))
+        z0, z1 = scene.corridor
+        assert 1.5 < z0 < z1 < D - 0.6
+        for box in scene.boxes:
+            lo, hi = box.center - box.size / 2, box.center + box.size / 2
+            assert lo[0] >= -W / 2 - 1e-9 and hi[0] <= W / 2 + 1e-9 and lo[2] >= 0 and hi[2] <= D + 1e-9
+            for p in scene.people:
+                x0, x1, pz0, pz1 = p.bounds if p.moving else (p.start_xz[0],) * 2 + (p.start_xz[1],) * 2
+                assert not (x0 - 0.25 < hi[0] and x1 + 0.25 > lo[0] and pz0 - 0.25 < hi[2] and pz1 + 0.25 > lo[2])
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_mural_back_wall_is_more_textured(seed):
+    from mcfx.geometry import backproject
+
+    grads, masks = {}, {}
+    for wall in ("plaster", "mural"):
+        clip = generate_clip(SceneConfig(n_frames=1, width=192, height=108, seed=seed, n_people=0,
+                                         camera_motion="static", back_wall=wall))
+        gray = cv2.cvtColor(clip.frames[0], cv2.COLOR_RGB2GRAY).astype(np.float64)
+        grads[wall] = cv2.Sobel(gray, cv2.CV_64F, 1, 0) ** 2 + cv2.Sobel(gray, cv2.CV_64F, 0, 1) ** 2
+        world = transform_points(invert_rigid(clip.world_to_cam[0]),
+                                 backproject(clip.background_depth[0].astype(np.float64), clip.K))
+        on_wall = (world[..., 2] > clip.scene.room[1] - 0.05).astype(np.uint8)
+        masks[wall] = cv2.erode(on_wall, np.ones((5, 5), np.uint8)) > 0  # away from furniture edges
+    both = masks["plaster"] & masks["mural"]
+    assert both.mean() > 0.2 and masks["mural"].mean() > 0.3  # the back wall fills much of the view
+    assert grads["mural"][both].mean() > 2.0 * grads["plaster"][both].mean()
+
+
+def test_person_scale_scales_people():
+    from mcfx.synth.scene import build_scene
+
+    base = build_scene(SceneConfig(seed=2, n_people=2, static_people=1))
+    kids = build_scene(SceneConfig(seed=2, n_people=2, static_people=1, person_scale=0.6))
+    for a, b in zip(base.people, kids.people):
+        assert b.height == pytest.approx(0.6 * a.height, rel=1e-12) and b.shirt == a.shirt
+    _, ja = base.people_vertices(0)
+    _, jb = kids.people_vertices(0)
+    nose = JOINT_NAMES.index("nose")
+    assert np.allclose(jb[:, nose, 1], 0.6 * ja[:, nose, 1], rtol=0.03)
+
+
+def test_rotation_clips_keep_one_centre():
+    """"rotation" stays a pure rotation with any hand shake (the shake moves only the angles) and turns by
+    rotation_deg; "handheld" with no travel only shakes around one spot."""
+    from mcfx.synth.scene import build_scene
+
+    def centres(T):
+        return np.einsum("nji,nj->ni", T[:, :3, :3], -T[:, :3, 3])
+
+    def angle(R0, R1):
+        return np.degrees(np.arccos(np.clip((np.trace(R1 @ R0.T) - 1) / 2, -1, 1)))
+
+    for jitter, deg in ((2.0, 20.0), (0.0, 35.0), (1.0, -12.0)):
+        T = build_scene(SceneConfig(n_frames=30, seed=3, camera_motion="rotation", jitter=jitter, rotation_deg=deg)).world_to_cam
+        c = centres(T)
+        assert np.abs(c - c[0]).max() < 1e-12
+        assert abs(angle(T[0, :3, :3], T[-1, :3, :3]) - abs(deg)) < (0.01 if jitter == 0 else 1.5)
+    yaw = [np.arctan2(*build_scene(SceneConfig(n_frames=2, seed=3, camera_motion="rotation", rotation_deg=d,
+                                               jitter=0.0)).world_to_cam[[0, -1], 2, :3][:, [0, 2]].T) for d in (15, -15)]
+    assert np.sign(np.diff(yaw[0])) == -np.sign(np.diff(yaw[1]))  # a negative angle pans the other way
+    shake = build_scene(SceneConfig(n_frames=60, seed=3, camera_motion="handheld", camera_travel=0.0)).world_to_cam
+    c = centres(shake)
+    assert 0.003 < np.ptp(c, axis=0).max() < 0.04  # a couple of centimetres of hand shake
+    assert 0.1 < max(angle(shake[0, :3, :3], R) for R in shake[:, :3, :3]) < 2.0
+    still = build_scene(SceneConfig(n_frames=10, seed=3, camera_motion="handheld", camera_travel=0.0, jitter=0.0))
+    assert np.allclose(still.world_to_cam, still.world_to_cam[0])
+

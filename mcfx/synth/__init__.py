@@ -8,7 +8,7 @@ hand-held camera, rendered with exact ground truth (depth, person ids, backgroun
 # Bump when the generated images change for the same config, so on-disk caches are rebuilt.
 GENERATOR_VERSION = 1
 
-from mcfx.synth.config import CAMERA_MOTIONS, SceneConfig  # noqa: E402
+from mcfx.synth.config import BACK_WALLS, CAMERA_MOTIONS, SceneConfig  # noqa: E402
 from mcfx.synth.clip import SynthClip, generate_clip  # noqa: E402
 from mcfx.synth.people import JOINT_NAMES  # noqa: E402
 from mcfx.synth.config import source_digest  # noqa: E402
@@ -17,4 +17,4 @@ from mcfx.synth.config import source_digest  # noqa: E402
 # process that loaded older code must not be filed under the newer code's key).
 SOURCE_DIGEST = source_digest()
 
-__all__ = ["SceneConfig", "SynthClip", "generate_clip", "JOINT_NAMES", "CAMERA_MOTIONS", "GENERATOR_VERSION"]
+__all__ = ["SceneConfig", "SynthClip", "generate_clip", "JOINT_NAMES", "CAMERA_MOTIONS", "BACK_WALLS", "GENERATOR_VERSION"]

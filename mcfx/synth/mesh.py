@@ -22,6 +22,7 @@ STYLE_SKIN = 4
 STYLE_HAIR = 5
 STYLE_POSTER = 6
 STYLE_PLASTER = 7
+STYLE_MURAL = 8  # a large painted picture: strong texture from metres down to centimetres
 
 
 def pack(pos: np.ndarray, nrm: np.ndarray, tex: np.ndarray, color, seed: int, style: int, pid: int = 0) -> np.ndarray:

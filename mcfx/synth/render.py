@@ -91,6 +91,20 @@ void main() {
         alb *= 0.85 + 0.3 * fbm(p * 9.0, s);
     } else if (style == 5) {     // hair: dark, fine strands
         alb *= 0.6 + 0.8 * vnoise(p * vec3(90.0, 20.0, 90.0), s);
+    } else if (style == 8) {     // mural: saturated colour fields, shapes from 60 cm down to 3 cm
+        alb = mix(v_col, hue(1.7 * fbm(p * 0.7, s) + rnd(ivec3(0), s + 1u)), 0.7);
+        alb *= 0.35 + 1.2 * fbm(p * 2.3, s + 3u);
+        // brush strokes: warped stripes, about 0.6 m apart, turning in every direction
+        float st = 0.5 + 0.5 * sin(dot(p, vec3(8.0, 5.0, 6.5)) + 9.0 * fbm(p * 0.9, s + 5u));
+        alb *= 0.5 + 0.8 * st;
+        vec4 m1 = blobs(p * 1.7 + vec3(0.13), s + 10u, 0.85);
+        alb = mix(alb, m1.rgb * 1.3, m1.a * 0.9);
+        vec4 m2 = blobs(p * 4.6 + vec3(0.57), s + 20u, 0.85);
+        alb = mix(alb, m2.rgb * 1.3, m2.a * 0.85);
+        vec4 m3 = blobs(p * 12.5, s + 30u, 0.8);
+        alb = mix(alb, m3.rgb * 1.2, m3.a * 0.8);
+        vec4 m4 = blobs(p * 31.0 + vec3(0.29), s + 40u, 0.6);
+        alb = mix(alb, m4.rgb, m4.a * 0.6);
     } else {
         float freq = style == 3 ? 2.6 : 1.0;
         vec3 q = p * freq;

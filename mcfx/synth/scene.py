@@ -2,8 +2,10 @@
 
 World frame: metres, y up, floor at y = 0. The room spans x in [-W/2, W/2], z in [0, D]; the camera
 stands near z = 0.5 looking into the room (+z); people walk in a free corridor across the middle of the
-room (z about 3.0-4.9 m), furniture stands along the back and side walls, so nobody walks through it.
-Three independent random streams (room, people, camera) make e.g. adding a person leave the room as it was.
+room (z about 3.0-4.9 m; scaled with the depth when SceneConfig.room_depth is given), furniture stands
+along the back and side walls, so nobody walks through it. Three independent random streams (room, people,
+camera) make e.g. adding a person leave the room as it was; later options (foreground objects, the mural)
+draw from streams of their own, so a config that does not use them gives the clip it always gave.
 """
 
 from __future__ import annotations
@@ -17,7 +19,20 @@ from mcfx.synth import mesh
 from mcfx.synth.config import SceneConfig
 from mcfx.synth.people import PersonSpec, person_mesh
 
-CORRIDOR_Z = (3.0, 4.9)
+CORRIDOR_Z = (3.0, 4.9)  # of the randomly sized rooms; a given room_depth scales it (see depth_scale)
+MEAN_ROOM_DEPTH = 6.35  # mean of the random depth draw (6.1-6.6 m)
+
+
+def depth_scale(cfg: SceneConfig) -> float:
+    """Factor applied to the layout's z positions (corridor, rug, look-at point, foreground objects): 1.0
+    for the randomly sized rooms, room_depth / MEAN_ROOM_DEPTH when the depth is given."""
+    return 1.0 if cfg.room_depth is None else float(cfg.room_depth) / MEAN_ROOM_DEPTH
+
+
+def corridor_z(cfg: SceneConfig) -> tuple[float, float]:
+    """(z_min, z_max) of the free corridor the people walk in, for this config's room."""
+    k = depth_scale(cfg)
+    return CORRIDOR_Z if k == 1.0 else (CORRIDOR_Z[0] * k, CORRIDOR_Z[1] * k)
 
 
 @dataclass(frozen=True)
@@ -45,6 +60,7 @@ class Scene:
     people: list[PersonSpec]
     boxes: list[Box] = field(default_factory=list)
     room: tuple[float, float, float] = (0.0, 0.0, 0.0)  # width, depth, height
+    corridor: tuple[float, float] = CORRIDOR_Z  # z range the people walk in
 
     def people_vertices(self, frame_index: int) -> tuple[np.ndarray, np.ndarray]:
         """People mesh (V, 15) at a frame and joints (P, 18, 3) world."""
@@ -184,13 +200,17 @@ def _fill_wall(b: _Builder, a_lo: float, a_hi: float, max_depth: float, along_x:
 
 
 def _camera_path(cfg: SceneConfig, rng: np.random.Generator) -> np.ndarray:
-    """(N, 4, 4) world_to_cam of the clip's camera."""
+    """(N, 4, 4) world_to_cam of the clip's camera. "rotation" and "static" keep one centre in every frame
+    (jitter then only shakes the angles); "handheld" with camera_travel 0 stands still apart from the hand
+    shake (a few mm of the centre, a fraction of a degree of the angles) and keeps looking at one point."""
     n = cfg.n_frames
     s = np.linspace(0.0, 1.0, n) if n > 1 else np.zeros(1)
     t = np.arange(n) / cfg.fps
     height = rng.uniform(1.3, 1.55)
     travel = cfg.camera_travel if cfg.camera_motion in ("handheld", "lateral", "forward") else 0.0
     target = np.array([rng.uniform(-0.4, 0.4), rng.uniform(0.85, 1.15), rng.uniform(4.2, 5.0)])
+    if cfg.room_depth is not None:  # look into the (scaled) corridor
+        target[2] *= depth_scale(cfg)
     sign = 1.0 if rng.uniform() < 0.5 else -1.0
     if cfg.camera_motion == "forward":
         c0 = np.array([rng.uniform(-0.3, 0.3), height, 0.3 + travel / 2])
@@ -253,15 +273,17 @@ def _small_rotation(angles: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(th) * Kx + (1 - np.cos(th)) * Kx @ Kx
 
 
-def _people(cfg: SceneConfig, rng: np.random.Generator, room_w: float) -> list[PersonSpec]:
+def _people(cfg: SceneConfig, rng: np.random.Generator, room_w: float,
+            corridor: tuple[float, float] = CORRIDOR_Z) -> list[PersonSpec]:
     n_total = cfg.n_people + cfg.static_people
     if n_total == 0:
         return []
-    z_lo, z_hi = CORRIDOR_Z
+    z_lo, z_hi = corridor
     band = (z_hi - z_lo) / n_total
     order = rng.permutation(n_total)
     hue0 = rng.uniform()
     x_lim = room_w / 2 - 1.05
+    x_static = min(1.6, x_lim)  # 1.6 in every randomly sized room (x_lim >= 2.15 there)
     duration = (cfg.n_frames - 1) / cfg.fps
     skins = [(0.96, 0.80, 0.69), (0.88, 0.67, 0.52), (0.72, 0.52, 0.38), (0.55, 0.38, 0.26), (0.40, 0.27, 0.18)]
     hairs = [(0.08, 0.06, 0.05), (0.25, 0.16, 0.09), (0.55, 0.42, 0.25), (0.15, 0.12, 0.12), (0.6, 0.58, 0.55)]
@@ -271,7 +293,7 @@ def _people(cfg: SceneConfig, rng: np.random.Generator, room_w: float) -> list[P
         b_lo = z_lo + order[i] * band
         margin = min(0.22, band / 2 - 0.01)
         bounds = (-x_lim, x_lim, b_lo + margin, b_lo + band - margin)
-        height = rng.uniform(1.6, 1.88)
+        height = rng.uniform(1.6, 1.88) * cfg.person_scale
         shirt = colorsys.hsv_to_rgb((hue0 + i * 0.618034) % 1.0, rng.uniform(0.55, 0.85), rng.uniform(0.55, 0.9))
         trousers = colorsys.hsv_to_rgb(rng.choice([0.6, 0.08, 0.0, 0.3, 0.95]), rng.uniform(0.1, 0.6),
                                        rng.uniform(0.2, 0.55))
@@ -287,7 +309,7 @@ def _people(cfg: SceneConfig, rng: np.random.Generator, room_w: float) -> list[P
             heading0 = float(np.arctan2(d[0], d[1]))
         else:
             speed, d = 0.0, np.array([0.0, 1.0])
-            start = np.array([rng.uniform(-1.6, 1.6), zc])
+            start = np.array([rng.uniform(-x_static, x_static), zc])
             heading0 = float(np.pi + rng.uniform(-1.2, 1.2))  # roughly facing the camera
         specs.append(PersonSpec(
             height=float(height), shirt=shirt, trousers=trousers,
@@ -305,6 +327,12 @@ def build_scene(cfg: SceneConfig) -> Scene:
     people_rng = np.random.default_rng([cfg.seed, 2])
     cam_rng = np.random.default_rng([cfg.seed, 3])
     W, D, H = room_rng.uniform(6.4, 7.6), room_rng.uniform(6.1, 6.6), room_rng.uniform(2.6, 3.0)
+    # a given size replaces the draw (which still happens, so the rest of the room's stream is unchanged)
+    W = W if cfg.room_width is None else float(cfg.room_width)
+    D = D if cfg.room_depth is None else float(cfg.room_depth)
+    scaled = cfg.room_depth is not None
+    corridor = corridor_z(cfg)
+    mural = cfg.back_wall == "mural"
     b = _Builder(room_rng)
     t = 0.05  # wall thickness: the inner faces are exactly at the room bounds
     floor_c = _colour(room_rng, (0.1, 0.4), (0.5, 0.8))
@@ -317,6 +345,16 @@ def build_scene(cfg: SceneConfig) -> Scene:
     for sx in (-1, 1):
         b.box([sx * (W / 2 + t / 2), H / 2, D / 2], [t, H, D + 2 * t], _colour(room_rng, (0.1, 0.45), (0.6, 0.9)),
               mesh.STYLE_PLASTER, record=False)
+    if mural:
+        # one large painted picture over nearly the whole back wall (its own random stream)
+        mb = _Builder(np.random.default_rng([cfg.seed, 6]))
+        mb.n = 900
+        mx0 = -W / 2 + mb.rng.uniform(0.08, 0.3)
+        mx1 = W / 2 - mb.rng.uniform(0.08, 0.3)
+        my0, my1 = 0.12, H - mb.rng.uniform(0.08, 0.25)
+        mb.box([(mx0 + mx1) / 2, (my0 + my1) / 2, D - 0.01], [mx1 - mx0, my1 - my0, 0.02],
+               _colour(mb.rng, (0.4, 0.8), (0.55, 0.85)), mesh.STYLE_MURAL, record=False)
+        b.parts.extend(mb.parts)
     # skirting boards and pictures on the walls (thin boxes just in front of the wall)
     skirt_c = _colour(room_rng, (0.0, 0.3), (0.3, 0.9))
     b.box([0, 0.05, D - 0.01], [W, 0.1, 0.02], skirt_c, mesh.STYLE_WOOD, record=False)
@@ -327,6 +365,8 @@ def build_scene(cfg: SceneConfig) -> Scene:
         w, h = room_rng.uniform(0.4, 1.1), room_rng.uniform(0.3, 0.8)
         y = room_rng.uniform(1.3, H - 0.25 - h / 2)
         if wall == 0:
+            if mural:  # the mural takes the whole back wall
+                continue
             b.box([room_rng.uniform(-W / 2 + 0.8, W / 2 - 0.8), y, D - 0.015], [w, h, 0.03], _colour(room_rng),
                   mesh.STYLE_POSTER, record=False)
         else:
@@ -335,10 +375,12 @@ def build_scene(cfg: SceneConfig) -> Scene:
                   mesh.STYLE_POSTER, record=False)
     # a rug in front of the corridor (never under walking people)
     rw, rd = room_rng.uniform(1.5, 2.5), room_rng.uniform(0.8, 1.3)
-    b.box([room_rng.uniform(-0.8, 0.8), 0.004, CORRIDOR_Z[0] - 0.15 - rd / 2], [rw, 0.008, rd], _colour(room_rng),
+    b.box([room_rng.uniform(-0.8, 0.8), 0.004, corridor[0] - 0.15 - rd / 2], [rw, 0.008, rd], _colour(room_rng),
           mesh.STYLE_CLOTH, record=False)
-    back_depth = min(0.9, D - CORRIDOR_Z[1] - 0.3)
-    _fill_wall(b, -W / 2, W / 2, back_depth, True, D, -1.0, ["sofa", "shelf", "cabinet", "boxes", "shelf"])
+    back_depth = min(0.9, D - corridor[1] - 0.3)
+    # in front of a mural only low furniture, so the picture stays in view above it
+    back_kinds = ["sofa", "cabinet", "boxes", "cabinet"] if mural else ["sofa", "shelf", "cabinet", "boxes", "shelf"]
+    _fill_wall(b, -W / 2, W / 2, back_depth, True, D, -1.0, back_kinds)
     for sx in (-1, 1):
         _fill_wall(b, 1.4, D - back_depth - 0.1, 0.85, False, sx * W / 2, -sx, ["table", "cabinet", "boxes", "shelf"])
     # a floor lamp or plant pole in a corner
@@ -348,17 +390,21 @@ def build_scene(cfg: SceneConfig) -> Scene:
         # own random stream: the rest of the room stays as it is without them
         fg = _Builder(np.random.default_rng([cfg.seed, 5]))
         fg.n = 500
-        slots = np.linspace(-1.6, 1.6, cfg.foreground_objects + 1)
+        fx = min(1.6, W / 2 - 1.0)  # clear of the side-wall furniture (1.6 in every randomly sized room)
+        slots = np.linspace(-fx, fx, cfg.foreground_objects + 1)
         for k in range(cfg.foreground_objects):
             w = fg.rng.uniform(0.5, min(1.0, slots[k + 1] - slots[k] - 0.1))
             x0 = fg.rng.uniform(slots[k], slots[k + 1] - w)
             kind = ["cabinet", "boxes", "table"][int(fg.rng.integers(3))]
-            _furniture_item(fg, kind, x0, x0 + w, fg.rng.uniform(0.4, 0.65), True, fg.rng.uniform(2.3, 2.7), -1.0)
+            depth_, wall_z = fg.rng.uniform(0.4, 0.65), fg.rng.uniform(2.3, 2.7)
+            if scaled:  # keep the same gap before the (scaled) corridor
+                wall_z += corridor[0] - CORRIDOR_Z[0]
+            _furniture_item(fg, kind, x0, x0 + w, depth_, True, wall_z, -1.0)
         b.parts.extend(fg.parts)
         b.boxes.extend(fg.boxes)
-    people = _people(cfg, people_rng, W)
+    people = _people(cfg, people_rng, W, corridor)
     K = intrinsics(cfg.width, cfg.height, cfg.fov_deg)
     poses = _camera_path(cfg, cam_rng)
     # furniture first, room shell last: early depth rejection then skips shading hidden wall pixels
     return Scene(config=cfg, static_vertices=np.concatenate(b.parts[::-1]), K=K, world_to_cam=poses, people=people,
-                 boxes=b.boxes, room=(float(W), float(D), float(H)))
+                 boxes=b.boxes, room=(float(W), float(D), float(H)), corridor=corridor)
