@@ -456,3 +456,50 @@ def test_rotation_clips_keep_one_centre():
     still = build_scene(SceneConfig(n_frames=10, seed=3, camera_motion="handheld", camera_travel=0.0, jitter=0.0))
     assert np.allclose(still.world_to_cam, still.world_to_cam[0])
 
+
+def test_camera_family():
+    from mcfx.synth import FamilyMember, camera_family
+
+    fam = camera_family()
+    assert len(fam) == 36 and fam == camera_family() and fam != camera_family(base_seed=7)
+    assert all(isinstance(m, FamilyMember) for m in fam) and len({m.name for m in fam}) == 36
+    for split in ("tune", "report"):
+        half = [m for m in fam if m.split == split]
+        assert 15 <= len(half) <= 21
+        assert {m.kind for m in half} == {"rotation", "static", "translating"}
+        assert any(0.05 <= m.travel_m <= 0.4 for m in half) and any(m.travel_m >= 1.0 for m in half)
+    kinds = [m.kind for m in fam]
+    assert 4 <= kinds.count("rotation") <= 8 and 2 <= kinds.count("static") <= 4
+    travels = [m.travel_m for m in fam if m.kind == "translating"]
+    assert sum(0.05 <= t <= 0.4 for t in travels) >= 4 and sum(t >= 0.5 for t in travels) > len(travels) / 2
+    assert max(travels) <= 1.5
+    assert 8 <= sum(m.config.back_wall == "mural" for m in fam) <= 18
+    for m in fam:
+        cfg = m.config
+        assert SceneConfig(**cfg.to_dict()) == cfg  # valid config
+        assert (cfg.n_frames, cfg.width, cfg.height, cfg.fps) == (60, 512, 288, 30.0)
+        assert 5 <= cfg.room_width <= 8 and 5 <= cfg.room_depth <= 11 and 40 <= cfg.fov_deg <= 90
+        assert 1 <= cfg.n_people <= 3 and 0 <= cfg.static_people <= 1 and 0.6 <= cfg.person_scale <= 1.15
+        assert cfg.jitter in (0.0, 1.0) and 0 <= cfg.noise <= 3
+        motion = {"rotation": ("rotation",), "static": ("static",), "translating": ("handheld", "lateral")}[m.kind]
+        assert cfg.camera_motion in motion
+        if m.kind == "rotation":
+            assert 10 <= cfg.rotation_deg <= 40
+        assert m.travel_m == (cfg.camera_travel if m.kind == "translating" else 0.0)
+
+
+def test_pan_and_dolly_share_the_room():
+    from mcfx.synth import pan_and_dolly
+    from mcfx.synth.scene import build_scene
+
+    pan, dolly = pan_and_dolly(0)
+    assert (pan.camera_motion, dolly.camera_motion, dolly.camera_travel) == ("rotation", "handheld", 1.2)
+    assert (pan.n_frames, pan.width, pan.height) == (dolly.n_frames, dolly.width, dolly.height) == (40, 256, 144)
+    a, b = build_scene(pan), build_scene(dolly)
+    assert np.array_equal(a.static_vertices, b.static_vertices)
+    assert np.array_equal(a.people_vertices(20)[0], b.people_vertices(20)[0])
+    ca = np.einsum("nji,nj->ni", a.world_to_cam[:, :3, :3], -a.world_to_cam[:, :3, 3])
+    cb = np.einsum("nji,nj->ni", b.world_to_cam[:, :3, :3], -b.world_to_cam[:, :3, 3])
+    assert np.abs(ca - ca[0]).max() < 1e-12 and 1.1 < np.linalg.norm(cb[-1] - cb[0]) < 1.3
+    yaw = [np.degrees(np.arctan2(s.world_to_cam[[0, -1], 2, 0], s.world_to_cam[[0, -1], 2, 2])) for s in (a, b)]
+    assert np.abs(yaw[0] - yaw[1]).max() < 1.5  # both sweep about the same views

@@ -10,6 +10,7 @@ GENERATOR_VERSION = 1
 
 from mcfx.synth.config import BACK_WALLS, CAMERA_MOTIONS, SceneConfig  # noqa: E402
 from mcfx.synth.clip import SynthClip, generate_clip  # noqa: E402
+from mcfx.synth.family import FamilyMember, camera_family, pan_and_dolly  # noqa: E402
 from mcfx.synth.people import JOINT_NAMES  # noqa: E402
 from mcfx.synth.config import source_digest  # noqa: E402
 
@@ -17,4 +18,5 @@ from mcfx.synth.config import source_digest  # noqa: E402
 # process that loaded older code must not be filed under the newer code's key).
 SOURCE_DIGEST = source_digest()
 
-__all__ = ["SceneConfig", "SynthClip", "generate_clip", "JOINT_NAMES", "CAMERA_MOTIONS", "BACK_WALLS", "GENERATOR_VERSION"]
+__all__ = ["SceneConfig", "SynthClip", "generate_clip", "JOINT_NAMES", "CAMERA_MOTIONS", "BACK_WALLS", "GENERATOR_VERSION",
+           "FamilyMember", "camera_family", "pan_and_dolly"]

@@ -1,0 +1,145 @@
+"""A wide, fixed family of generated clips for choosing the camera solver's thresholds.
+
+camera_family() draws rooms of many sizes (5-8 m wide, 5-11 m deep), fields of view of 40-90 degrees, plaster
+or mural back walls, adults or children, with and without hand shake and sensor noise, and cameras that only
+rotate, stand still, or translate by 0-1.5 m (several in-between travels of 0.05-0.4 m). Members alternate
+between a "tune" half (to pick thresholds on) and a "report" half (to report them on), each kind of camera
+in both halves. pan_and_dolly() gives one room filmed twice: a pure pan and a hand-held dolly.
+
+    from mcfx.synth import camera_family, generate_clip
+    for member in camera_family():
+        clip = generate_clip(member.config)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from mcfx.synth.config import SceneConfig
+
+KINDS = ("rotation", "static", "translating")
+SPLITS = ("tune", "report")
+
+
+@dataclass(frozen=True)
+class FamilyMember:
+    """One clip of the family.
+
+    kind: "rotation" (camera_motion "rotation": the centre never moves, the view pans by rotation_deg),
+    "static" (one fixed pose) or "translating" (camera_motion "handheld" or "lateral": the centre travels
+    travel_m metres, plus a few millimetres of hand shake when jitter > 0; travel_m 0.0 is shake only).
+    travel_m: the config's camera_travel for translating members, 0.0 for the others.
+    """
+
+    name: str
+    config: SceneConfig
+    split: str
+    kind: str
+    travel_m: float
+
+
+def _kinds(count: int) -> list[str]:
+    n_rot = max(2, round(count / 6))
+    n_static = max(2, round(count / 12))
+    return ["rotation"] * n_rot + ["static"] * n_static + ["translating"] * (count - n_rot - n_static)
+
+
+def _travels(n: int, rng: np.random.Generator) -> list[float]:
+    """n camera travels (metres): one 0.0 (shake only) when n >= 8, about a fifth in-between (0.05-0.4 m,
+    spread evenly over that range), the rest 0.5-1.5 m."""
+    n_zero = 1 if n >= 8 else 0
+    n_mid = max(2, round(n * 5 / 27))
+    n_big = n - n_zero - n_mid
+    mid = [float(rng.uniform(lo, hi)) for lo, hi in zip(np.linspace(0.05, 0.4, n_mid + 1)[:-1],
+                                                         np.linspace(0.05, 0.4, n_mid + 1)[1:])]
+    big = [float(rng.uniform(lo, hi)) for lo, hi in zip(np.linspace(0.5, 1.5, n_big + 1)[:-1],
+                                                         np.linspace(0.5, 1.5, n_big + 1)[1:])]
+    return [0.0] * n_zero + mid + big
+
+
+def camera_family(count: int = 36, base_seed: int = 1000) -> list[FamilyMember]:
+    """``count`` (>= 8) clip configs of 60 frames, 512x288 at 30 fps; the same list for the same arguments.
+
+    About 1/6 pure rotations (rotation_deg 10-40), 1/12 static cameras and the rest hand-held or lateral
+    travel (camera_travel 0.0-1.5 m: one 0.0, about a fifth 0.05-0.4 m, the rest 0.5-1.5 m). Per member:
+    room 5-8 m x 5-11 m, fov 40-90 degrees, back wall plaster or (about 1/3) mural, 1-3 walking and 0-1
+    frozen people, person_scale 0.6-1.15, hand shake on (jitter 1) or (about 1/3) off, noise 0-3 levels.
+    Splits alternate within each kind (translating members in order of travel), so "tune" and "report"
+    each hold about half of every kind and of the travel range. Member seeds are base_seed + index.
+    """
+    if count < 8:
+        raise ValueError("camera_family needs count >= 8 (two of each kind in each split)")
+    rng = np.random.default_rng([base_seed, 77])
+    kinds = _kinds(count)
+    kinds = [kinds[i] for i in rng.permutation(count)]
+    travel_list = _travels(kinds.count("translating"), rng)
+    travel_list = [travel_list[i] for i in rng.permutation(len(travel_list))]
+    travel_iter = iter(travel_list)
+    draws = []
+    for i, kind in enumerate(kinds):
+        travel = next(travel_iter) if kind == "translating" else 0.0
+        jitter = 0.0 if rng.uniform() < 1 / 3 else 1.0
+        d = dict(
+            n_frames=60, width=512, height=288, fps=30.0, seed=base_seed + i,
+            room_width=round(float(rng.uniform(5.0, 8.0)), 2), room_depth=round(float(rng.uniform(5.0, 11.0)), 2),
+            fov_deg=round(float(rng.uniform(40.0, 90.0)), 1),
+            back_wall="mural" if rng.uniform() < 1 / 3 else "plaster",
+            n_people=int(rng.integers(1, 4)), static_people=int(rng.integers(0, 2)),
+            person_scale=round(float(rng.uniform(0.6, 1.15)), 2),
+            noise=round(float(rng.uniform(0.0, 3.0)), 1))
+        motion_draw = rng.uniform()
+        rotation_deg = round(float(rng.uniform(10.0, 40.0)), 1)
+        if kind == "rotation":
+            d.update(camera_motion="rotation", camera_travel=0.0, rotation_deg=rotation_deg, jitter=jitter)
+        elif kind == "static":
+            d.update(camera_motion="static", camera_travel=0.0, jitter=0.0)
+        else:
+            d.update(camera_motion="handheld" if motion_draw < 0.5 else "lateral", camera_travel=round(travel, 2),
+                     jitter=1.0 if travel == 0.0 else jitter)  # travel 0 without shake would be a static camera
+        draws.append((kind, SceneConfig(**d)))
+    # splits: alternate within each kind; the kinds start on alternating halves so the halves come out even
+    split = [""] * count
+    start = 0
+    for kind in KINDS:
+        idx = [i for i, (k, _) in enumerate(draws) if k == kind]
+        idx.sort(key=lambda i: (draws[i][1].camera_travel, i))
+        for j, i in enumerate(idx):
+            split[i] = SPLITS[(j + start) % 2]
+        start += len(idx)
+    members = []
+    for i, (kind, cfg) in enumerate(draws):
+        travel_m = float(cfg.camera_travel) if kind == "translating" else 0.0
+        if kind == "translating":
+            motion = f"{cfg.camera_motion}-{travel_m:.2f}m"
+        elif kind == "rotation":
+            motion = f"rotation-{cfg.rotation_deg:g}deg"
+        else:
+            motion = "static"
+        name = f"fam{i:02d}-{motion}-{cfg.back_wall}-{cfg.room_width:g}x{cfg.room_depth:g}m"
+        members.append(FamilyMember(name=name, config=cfg, split=split[i], kind=kind, travel_m=travel_m))
+    return members
+
+
+def pan_and_dolly(seed: int = 0, **overrides) -> tuple[SceneConfig, SceneConfig]:
+    """One room, people and hand shake filmed twice: a pure pan ("rotation", the centre fixed) and a
+    hand-held dolly ("handheld", 1.2 m of sideways travel looking at the room centre). Small enough for
+    tests: 40 frames of 256x144. The pan turns the camera by the dolly's change of viewing direction
+    (yaw from the first to the last frame), the same way round, so both sweep about the same views.
+    ``overrides`` (any SceneConfig field, e.g. back_wall="mural") apply to both. Returns (pan, dolly)."""
+    from mcfx.synth.scene import build_scene
+
+    def yaw_change(cfg: SceneConfig) -> float:
+        f = build_scene(replace(cfg, n_people=0, static_people=0)).world_to_cam[[0, -1], 2, :3]  # optical axes
+        yaw = np.degrees(np.arctan2(f[:, 0], f[:, 2]))
+        return float(yaw[1] - yaw[0])
+
+    base = dict(n_frames=40, width=256, height=144, seed=seed, n_people=2, static_people=0, jitter=1.0)
+    base.update(overrides)
+    dolly = SceneConfig(**{**base, "camera_motion": "handheld", "camera_travel": 1.2})
+    sweep = round(yaw_change(dolly), 1)
+    pan = SceneConfig(**{**base, "camera_motion": "rotation", "camera_travel": 0.0, "rotation_deg": abs(sweep)})
+    if np.sign(yaw_change(pan)) != np.sign(sweep):  # the pan's direction is drawn at random: turn it round
+        pan = replace(pan, rotation_deg=-abs(sweep))
+    return pan, dolly
