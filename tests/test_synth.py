@@ -442,12 +442,16 @@ def test_rotation_clips_keep_one_centre():
         return np.degrees(np.arccos(np.clip((np.trace(R1 @ R0.T) - 1) / 2, -1, 1)))
 
     for jitter, deg in ((2.0, 20.0), (0.0, 35.0), (1.0, -12.0)):
-        T = build_scene(SceneConfig(n_frames=30, seed=3, camera_motion="rotation", jitter=jitter, rotation_deg=deg)).world_to_cam
+        cfg = SceneConfig(n_frames=30, seed=3, camera_motion="rotation", jitter=jitter, rotation_deg=deg)
+        T = build_scene(cfg).world_to_cam
         c = centres(T)
         assert np.abs(c - c[0]).max() < 1e-12
         assert abs(angle(T[0, :3, :3], T[-1, :3, :3]) - abs(deg)) < (0.01 if jitter == 0 else 1.5)
-    yaw = [np.arctan2(*build_scene(SceneConfig(n_frames=2, seed=3, camera_motion="rotation", rotation_deg=d,
-                                               jitter=0.0)).world_to_cam[[0, -1], 2, :3][:, [0, 2]].T) for d in (15, -15)]
+    yaw = []
+    for d in (15, -15):
+        axes = build_scene(SceneConfig(n_frames=2, seed=3, camera_motion="rotation", rotation_deg=d,
+                                       jitter=0.0)).world_to_cam[[0, -1], 2, :3]
+        yaw.append(np.arctan2(axes[:, 0], axes[:, 2]))
     assert np.sign(np.diff(yaw[0])) == -np.sign(np.diff(yaw[1]))  # a negative angle pans the other way
     shake = build_scene(SceneConfig(n_frames=60, seed=3, camera_motion="handheld", camera_travel=0.0)).world_to_cam
     c = centres(shake)

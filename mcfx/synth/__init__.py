@@ -18,5 +18,5 @@ from mcfx.synth.config import source_digest  # noqa: E402
 # process that loaded older code must not be filed under the newer code's key).
 SOURCE_DIGEST = source_digest()
 
-__all__ = ["SceneConfig", "SynthClip", "generate_clip", "JOINT_NAMES", "CAMERA_MOTIONS", "BACK_WALLS", "GENERATOR_VERSION",
-           "FamilyMember", "camera_family", "pan_and_dolly"]
+__all__ = ["SceneConfig", "SynthClip", "generate_clip", "JOINT_NAMES", "CAMERA_MOTIONS", "BACK_WALLS",
+           "GENERATOR_VERSION", "FamilyMember", "camera_family", "pan_and_dolly"]

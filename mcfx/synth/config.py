@@ -44,8 +44,8 @@ class SceneConfig:
                   it at random as before (width 6.4-7.6, depth 6.1-6.6). A given room_depth scales the
                   people's corridor (z 3.0-4.9 m) and the camera's look-at point by room_depth / 6.35 (the
                   mean drawn depth) and moves the rug and the foreground objects with the corridor's near
-                  edge, so all stay inside the room with the back-wall furniture behind the corridor; the camera stays near z = 0.5, so the back wall is about
-                  room_depth - 0.6 m away. Widths 4-16 m and depths 4-20 m are supported (foreground_objects
+                  edge, so all stay inside the room with the back-wall furniture behind the corridor. The
+                  camera stays near z = 0.5, so the back wall is about room_depth - 0.6 m away. Widths 4-16 m and depths 4-20 m are supported (foreground_objects
                   need a depth of at least 5.5 m and a width of at least 5 m).
       back_wall:  "plaster" (plain wall, a few small pictures, shelves and sofas in front) or "mural": one
                   large, strongly textured picture covering nearly the whole back wall, with only low
