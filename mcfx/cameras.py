@@ -29,7 +29,7 @@ import sys
 import tempfile
 import time
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import cv2
@@ -44,8 +44,14 @@ log = logging.getLogger(__name__)
 INVALID_ID = np.iinfo(np.uint64).max  # pycolmap's INVALID_POINT3D_ID
 FOCAL_PROFILE_FACTORS = (0.7, 1.4)  # focal held at these multiples of the refit one ...
 FOCAL_PROFILE_MARGIN = 1.1          # ... must fit this much worse for the focal to count as determined
-SOLVER_VERSION = 7  # bump when the solve changes its results (invalidates cached cameras)
+MIN_ROTATION_MATCHES = 30          # matches a wide-gap pair needs to count in the rotation test
+SOLVER_VERSION = 8  # bump when the solve changes its results (invalidates cached cameras)
 CAMERAS_JSON, SPARSE_NPZ = "cameras.json", "sparse.npz"
+# Grades of a delivered solve, best first. "focal uncertain": the poses are consistent but the footage does
+# not pin the focal length (depth relief scales with it); "low parallax": the camera translates little
+# against the scene's depth (depth from parallax is noisier; C_pa says so per pixel). A clip that gets
+# none of them is refused (NoParallaxError for a static or rotating camera, McfxError otherwise).
+VERDICTS = ("trusted", "focal uncertain", "low parallax")
 
 
 # ---------------------------------------------------------------- plain data
@@ -96,15 +102,22 @@ class SolveOptions:
 
     attempts: tuple[Attempt, ...] = DEFAULT_ATTEMPTS
     min_coverage: float = 0.9             # fraction of frames one solve must register
-    min_tri_angle_deg: float = 3.5        # median triangulation angle of the sparse points (largest ray angle per track)
+    min_tri_angle_deg: float = 1.5        # median triangulation angle of the sparse points (largest ray angle
+                                          # per track) below which an attempt fails: no usable parallax
+    low_parallax_tri_angle_deg: float = 3.5  # below this the verdict is "low parallax" (depth noisier)
+    low_parallax_init_angle_deg: float = 4.0  # when COLMAP's initial pair (>= 16 deg) fails, map again from >= this
     max_abs_k1: float = 0.3               # radial distortion beyond this means nonsense intrinsics
     min_focal_factor: float = 0.3         # a pinhole focal below 0.3 x the long side (> ~118 deg across) is
                                           # a degenerate solve, not a lens a pinhole model describes
     min_points_per_frame: int = 10        # 2-D/3-D inliers for a frame to count as registered
     focal_agreement: float = 0.10         # two attempts must agree on focal within this fraction
     path_agreement: float = 0.03          # ... and on camera centres within this fraction of the path
+    focal_uncertain_spread: float = 0.30  # paths agree, focals differ by up to this: verdict "focal uncertain"
     static_displacement_px: float = 1.5   # median motion of verified matches across wide gaps
-    rotation_residual_px: float = 0.45    # median homography residual below this = near-pure rotation
+    rotation_ratio: float = 3.0           # rotation-only residual / epipolar noise below this = the camera only
+                                          # rotates (ParallaxCheck.rotation_ratio; chosen on the generated family)
+    low_parallax_ratio: float = 6.0       # ... below this (and above rotation_ratio): verdict "low parallax"
+    focal_px: float | None = None         # a known focal length (working-resolution px): held fixed, not solved
     mask_dilate_px: int = 4               # grow person masks so features on their outline are dropped
     abs_pose_max_error_px: float = 4.0
     num_threads: int = -1
@@ -113,13 +126,21 @@ class SolveOptions:
 
 @dataclass(frozen=True)
 class ParallaxCheck:
-    """Pre-check numbers measured from verified matches across wide frame gaps."""
+    """Pre-check numbers measured from verified matches across wide frame gaps (`measure_parallax`).
+
+    rotation_ratio: 90th-percentile residual of the best pure-rotation model / 90th-percentile epipolar
+    noise, at the gap where it is largest (rotation_gap frames); ~2 for a pan or a static camera."""
 
     median_displacement_px: float
     homography_residual_px: float
     gaps: tuple[int, ...]
     n_pairs: int
     n_matches: int
+    rotation_ratio: float = float("nan")
+    rotation_residual_px: float = float("nan")
+    epipolar_noise_px: float = float("nan")
+    rotation_gap: int = 0
+    rotation_focal_px: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -158,7 +179,7 @@ class AttemptReport:
 
 @dataclass(frozen=True)
 class SolveDiagnostics:
-    verdict: str                      # "trusted"
+    verdict: str                      # one of VERDICTS (the worst grade that applies)
     focal: float
     k1: float                         # of the SIMPLE_RADIAL solve before the pinhole refit
     mean_reprojection_error_px: float  # pinhole model, over all observations
@@ -169,6 +190,8 @@ class SolveDiagnostics:
     agreement: dict                   # {"with", "focal_rel", "path_rel"}
     seconds: float
     focal_determined: bool | None = None  # False: the footage does not pin the focal (see AttemptReport)
+    warnings: tuple[str, ...] = ()        # why the verdict is not "trusted", one sentence each
+    focal_source: str = "solved"          # "solved" or "given" (SolveOptions.focal_px)
 
     def to_dict(self) -> dict:
         """JSON-safe dict (NaN -> None, so the file stays strict JSON)."""
@@ -332,10 +355,10 @@ def load_solve(folder: str | Path) -> CameraSolve:
 
 def _diagnostics_from_dict(d: dict) -> SolveDiagnostics | None:
     try:
-        p = d["parallax"]
-        parallax = ParallaxCheck(p["median_displacement_px"], p["homography_residual_px"], tuple(p["gaps"]),
-                                 p["n_pairs"], p["n_matches"])
         nan = float("nan")
+        p = {k: (nan if v is None else v) for k, v in d["parallax"].items()}
+        names = {f.name for f in fields(ParallaxCheck)}
+        parallax = ParallaxCheck(**{**{k: v for k, v in p.items() if k in names}, "gaps": tuple(p["gaps"])})
         attempts = tuple(AttemptReport(**{**{k: (nan if v is None else v) for k, v in a.items()},
                                           "failed": tuple(a["failed"]),
                                           "focal_profile_px": tuple(nan if v is None else v for v in
@@ -343,7 +366,8 @@ def _diagnostics_from_dict(d: dict) -> SolveDiagnostics | None:
                          for a in d["attempts"])
         return SolveDiagnostics(d["verdict"], d["focal"], d["k1"], d["mean_reprojection_error_px"],
                                 d["median_tri_angle_deg"], parallax, attempts, d["chosen_attempt"],
-                                d["agreement"], d["seconds"], d.get("focal_determined"))
+                                d["agreement"], d["seconds"], d.get("focal_determined"),
+                                tuple(d.get("warnings", ())), d.get("focal_source", "solved"))
     except (KeyError, TypeError):
         return None  # diagnostics are informative only
 
@@ -487,12 +511,14 @@ class _Scratch:
             self._matches[(feat, max(a, b), min(a, b))] = m[:, ::-1]
         return self._matches[key]
 
-    def set_focal(self, feat: tuple[int, bool], focal: float) -> None:
-        """Initial focal length of the shared camera before mapping (k1 back to 0)."""
+    def set_focal(self, feat: tuple[int, bool], focal: float, known: bool = False) -> None:
+        """Initial focal length of the shared camera before mapping (k1 back to 0). known: a focal the user
+        gave, marked as a prior so that the mapper does not re-estimate it while registering images."""
         db = self.pycolmap.Database.open(self.db(feat))
         try:
             cam = db.read_all_cameras()[0]
             cam.params = np.array([focal, (self.w) / 2.0, (self.h) / 2.0, 0.0])
+            cam.has_prior_focal_length = bool(known)
             db.update_camera(cam)
         finally:
             db.close()
@@ -501,7 +527,11 @@ class _Scratch:
 # ---------------------------------------------------------------- parallax pre-check
 
 def _wide_gap_pairs(n: int, max_pairs_per_gap: int = 4) -> tuple[list[tuple[int, int]], tuple[int, ...]]:
-    gaps = tuple(sorted({g for g in (8, 16, 32) if g < n} or {n - 1}))
+    """Frame pairs 8, 16, 32, 64 and 128 frames apart, plus one gap of ~80 % of the clip: parallax grows with
+    the baseline, so the widest gaps that still match carry the evidence (lucia: 2.9x the noise at 32 frames,
+    5.4x at 64)."""
+    gaps = {g for g in (8, 16, 32, 64, 128) if g < n} | ({int(0.8 * (n - 1))} if n >= 12 else set())
+    gaps = tuple(sorted(g for g in gaps if g >= 1) or (n - 1,))
     pairs = []
     for g in gaps:
         starts = np.unique(np.linspace(0, n - 1 - g, min(max_pairs_per_gap, n - g)).round().astype(int))
@@ -509,12 +539,30 @@ def _wide_gap_pairs(n: int, max_pairs_per_gap: int = 4) -> tuple[list[tuple[int,
     return pairs, gaps
 
 
+def _sampson_distance(F: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(M,) first-order geometric distance (px) of matches a -> b (M, 2) to the epipolar geometry F."""
+    ah, bh = np.c_[a, np.ones(len(a))], np.c_[b, np.ones(len(b))]
+    Fa, Ftb = ah @ F.T, bh @ F
+    den = Fa[:, 0] ** 2 + Fa[:, 1] ** 2 + Ftb[:, 0] ** 2 + Ftb[:, 1] ** 2
+    return np.abs(np.sum(bh * Fa, axis=1)) / np.sqrt(np.maximum(den, 1e-18))
+
+
 def measure_parallax(scratch: _Scratch, feat: tuple[int, bool], pairs: list[tuple[int, int]],
-                     gaps: tuple[int, ...]) -> ParallaxCheck:
-    """Median displacement of verified matches over wide-gap pairs, and the median residual of a
-    homography fitted to the matches of the widest-gap pairs (low = the views differ by a rotation)."""
-    disps, residuals, n_matches = [], [], 0
-    widest = max(b - a for a, b in pairs)
+                     gaps: tuple[int, ...], focal: float | None = None) -> ParallaxCheck:
+    """Evidence of camera translation from verified matches across wide frame gaps.
+
+    Static: the median displacement of the matches. Rotation: a camera that only rotates maps every match
+    by x_b ~ K R K^-1 x_a (whatever the scene's depth or shape), so the residual of the best such model
+    (`mcfx.geometry.fit_rotation_only`, one focal for all pairs, or the given one) is pure measurement noise
+    for a pan and grows with parallax for a translating camera. The noise is measured on the same matches
+    as their distance to a general two-view (fundamental-matrix) fit, which parallax does not affect.
+    Their ratio (90th percentiles, median over a gap's pairs, widest informative gap) is ~1.5-2.5 for pans
+    and static cameras and grows with translation / depth; a homography residual, which a dominant plane
+    keeps small for any camera motion, is kept for information only."""
+    from mcfx.geometry import fit_rotation_only
+
+    disps, h_res, n_matches = [], [], 0
+    usable: list[tuple[int, np.ndarray, np.ndarray]] = []
     for a, b in pairs:
         m = scratch.verified(feat, a, b)
         if len(m) < 8:
@@ -523,15 +571,34 @@ def measure_parallax(scratch: _Scratch, feat: tuple[int, bool], pairs: list[tupl
         pb = scratch.keypoints(feat, b)[m[:, 1]]
         n_matches += len(m)
         disps.append(float(np.median(np.linalg.norm(pa - pb, axis=1))))
-        if b - a == widest and len(m) >= 15:
+        if len(m) >= MIN_ROTATION_MATCHES:
+            usable.append((b - a, pa, pb))
+    rot = dict(rotation_ratio=float("nan"), rotation_residual_px=float("nan"), epipolar_noise_px=float("nan"),
+               rotation_gap=0, rotation_focal_px=float("nan"))
+    if usable:
+        fit = fit_rotation_only([(pa, pb) for _, pa, pb in usable], scratch.w, scratch.h, focal=focal)
+        per_gap: dict[int, list[tuple[float, float, float]]] = {}
+        for (gap, pa, pb), e in zip(usable, fit.residuals):
+            F, _ = cv2.findFundamentalMat(pa, pb, cv2.FM_RANSAC, 1.0, 0.999)
+            if F is None or F.shape[0] < 3:
+                continue
+            noise = float(np.quantile(_sampson_distance(F[:3], pa, pb), 0.9))
+            res = float(np.quantile(e, 0.9))
+            per_gap.setdefault(gap, []).append((res / max(noise, 1e-3), res, noise))
             H, _ = cv2.findHomography(pa, pb, cv2.RANSAC, 3.0)
             if H is not None:
                 proj = cv2.perspectiveTransform(pa.reshape(-1, 1, 2), H).reshape(-1, 2)
-                residuals.append(float(np.median(np.linalg.norm(proj - pb, axis=1))))
+                h_res.append(float(np.median(np.linalg.norm(proj - pb, axis=1))))
+        if per_gap:
+            summary = {g: np.median(np.array(v), axis=0) for g, v in per_gap.items()}
+            gap = max(summary, key=lambda g: summary[g][0])
+            ratio, res, noise = (float(x) for x in summary[gap])
+            rot = dict(rotation_ratio=ratio, rotation_residual_px=res, epipolar_noise_px=noise, rotation_gap=int(gap),
+                       rotation_focal_px=fit.focal)
     return ParallaxCheck(
         median_displacement_px=float(np.median(disps)) if disps else float("nan"),
-        homography_residual_px=float(np.median(residuals)) if residuals else float("nan"),
-        gaps=gaps, n_pairs=len(disps), n_matches=n_matches)
+        homography_residual_px=float(np.median(h_res)) if h_res else float("nan"),
+        gaps=gaps, n_pairs=len(disps), n_matches=n_matches, **rot)
 
 
 # ---------------------------------------------------------------- one attempt
@@ -606,7 +673,8 @@ def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, opt
     keys = select_keyframes(motion_px, attempt.keyframe_motion_px, attempt.max_keyframe_gap)
     kpairs = keyframe_pairs(keys, attempt.keyframe_neighbours, attempt.quadratic_pairs)
     scratch.match(oc, kpairs)
-    scratch.set_focal(oc, attempt.focal_factor * max(w, h))
+    known = options.focal_px is not None
+    scratch.set_focal(oc, options.focal_px if known else attempt.focal_factor * max(w, h), known=known)
 
     opts = _mapper_options(attempt, options, len(keys))
     opts.image_names = [_name(k) for k in keys]
@@ -615,6 +683,16 @@ def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, opt
     pycolmap.set_random_seed(options.seed)
     with scratch.quiet():
         models = pycolmap.incremental_mapping(scratch.db(oc), scratch.images, out, options=opts)
+    usable = lambda ms: {k: r for k, r in ms.items() if r.num_reg_images() >= 2 and r.num_points3D() >= 10}  # noqa: E731
+    if not usable(models) and options.low_parallax_init_angle_deg < opts.mapper.init_min_tri_angle:
+        # COLMAP starts a model only from two views whose rays meet at >= 16 deg (halved once when that
+        # fails); a camera that travels 0.3 m past a room 4-7 m deep never gets there.
+        opts.mapper.init_min_tri_angle = options.low_parallax_init_angle_deg
+        shutil.rmtree(out, ignore_errors=True)
+        out.mkdir()
+        pycolmap.set_random_seed(options.seed)
+        with scratch.quiet():
+            models = pycolmap.incremental_mapping(scratch.db(oc), scratch.images, out, options=opts)
 
     def report(**kw) -> AttemptReport:
         base = dict(name=attempt.name, n_keyframes=len(keys), n_models=len(models), n_registered=0,
@@ -624,7 +702,7 @@ def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, opt
         base.update(kw)
         return AttemptReport(**base)
 
-    models = {k: r for k, r in models.items() if r.num_reg_images() >= 2 and r.num_points3D() >= 10}
+    models = usable(models)
     if not models:
         return _Result(report())
     rec = max(models.values(), key=lambda r: r.num_reg_images())
@@ -636,6 +714,7 @@ def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, opt
     cam.params = np.array([focal_radial, cam.params[1], cam.params[2], 0.0])
     rec.cameras[cam.camera_id] = cam
     ba = pycolmap.BundleAdjustmentOptions()
+    ba.refine_focal_length = not known
     ba.refine_extra_params = False
     ba.refine_principal_point = False
     ba.print_summary = False
@@ -645,7 +724,7 @@ def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, opt
     cam = rec.cameras[cam.camera_id]
     f = float(cam.params[0])
     model_error = _median_point_error(rec)
-    profile = _focal_profile(rec, cam.camera_id, ba, scratch)
+    profile = (float("nan"), float("nan")) if known else _focal_profile(rec, cam.camera_id, ba, scratch)
     # COLMAP pixel centres sit at +0.5; ours at integer coordinates.
     K = np.array([[f, 0, cam.params[1] - 0.5], [0, f, cam.params[2] - 0.5], [0, 0, 1.0]])
 
@@ -725,7 +804,7 @@ def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, opt
         failed.append(f"median triangulation angle {tri:.1f} deg (< {options.min_tri_angle_deg:g})")
     if not abs(k1) < options.max_abs_k1:
         failed.append(f"|k1| = {abs(k1):.2f} (>= {options.max_abs_k1:g})")
-    if not (options.min_focal_factor * max(w, h) < f < 10 * max(w, h)):
+    if not known and not (options.min_focal_factor * max(w, h) < f < 10 * max(w, h)):
         failed.append(f"focal {f:.0f} px is implausible")
     res.report = report(n_registered=n_reg, focal=f, focal_radial=focal_radial, k1=k1, median_tri_angle_deg=tri,
                         mean_reprojection_error_px=float(all_err.mean()) if len(all_err) else float("nan"),
@@ -880,8 +959,9 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
     """Solve per-frame cameras of a clip.
 
     frames: (N, H, W, 3) uint8 RGB at working resolution; masks: optional (N, H, W) bool, True = person
-    (its pixels give no features). Returns a trusted `CameraSolve`; raises `NoParallaxError` for a static
-    or purely rotating camera and `McfxError` when no trustworthy solve is found.
+    (its pixels give no features). Returns a `CameraSolve` whose diagnostics carry the verdict (one of
+    VERDICTS); raises `NoParallaxError` for a static or purely rotating camera and `McfxError` when no
+    consistent solve is found.
     """
     options = options or SolveOptions()
     progress = progress or Progress(quiet=True)
@@ -894,31 +974,24 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
                         "use a longer clip (a few seconds of video)")
     if masks is not None and np.asarray(masks).shape != (n, h, w):
         raise ValueError(f"masks must be (N, H, W) = {(n, h, w)}, got {np.asarray(masks).shape}")
+    if options.focal_px is not None and not options.focal_px > 0:
+        raise McfxError(f"the focal length must be positive, got {options.focal_px}", "pass --focal PX or --fov DEG")
     t0 = time.perf_counter()
     root = Path(tempfile.mkdtemp(prefix="mcfx_colmap_"))
     try:
         _quiet_colmap()
         scratch = _Scratch(frames, None if masks is None else np.asarray(masks, bool), options, root)
-        a0 = options.attempts[0]
-        oc0 = (a0.first_octave, a0.use_masks and scratch.mask_dir is not None)
+        attempts = _attempts_for(options)
+        oc0 = (attempts[0].first_octave, attempts[0].use_masks and scratch.mask_dir is not None)
         with progress.stage("cameras: parallax check", total=1) as tick:
             wide, gaps = _wide_gap_pairs(n)
-            scratch.match(oc0, wide)  # features of these few frames only: a static camera stops here
-            parallax = measure_parallax(scratch, oc0, wide, gaps)
+            scratch.match(oc0, wide)  # features of these few frames only: a static or panning camera stops here
+            parallax = measure_parallax(scratch, oc0, wide, gaps, focal=options.focal_px)
             tick.advance()
         progress.message(f"cameras: median motion across {'/'.join(map(str, gaps))}-frame gaps "
-                         f"{parallax.median_displacement_px:.2f} px, homography residual "
-                         f"{parallax.homography_residual_px:.2f} px")
-        if parallax.n_pairs == 0:
-            raise McfxError("no frames of the clip could be matched to frames 8 or more apart "
-                            "(too little texture, too much blur, or a cut)",
-                            "the camera solve needs a continuous shot of a textured static scene")
-        if parallax.median_displacement_px < options.static_displacement_px:
-            raise NoParallaxError(
-                f"the camera does not move: static scene points shift by a median of "
-                f"{parallax.median_displacement_px:.2f} px across {max(gaps)} frames "
-                f"(< {options.static_displacement_px:g} px)",
-                "depth from parallax needs a moving (hand-held, walking) camera")
+                         f"{parallax.median_displacement_px:.2f} px; a pure rotation leaves "
+                         f"{parallax.rotation_ratio:.1f}x the epipolar noise across {parallax.rotation_gap} frames")
+        _refuse_without_parallax(parallax, options)
         with progress.stage("cameras: features", total=1) as tick:
             scratch.match(oc0, [(i, i + 1) for i in range(n - 1)])
             tick.advance()
@@ -927,9 +1000,10 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
         results: list[_Result] = []
         comparisons: list[tuple[str, str, float, float]] = []
         accepted: tuple[_Result, _Result, float, float] | None = None
+        consistent: list[tuple[_Result, _Result, float, float]] = []  # paths agree, focals within the spread
         tried: list[Attempt] = []
-        with progress.stage("cameras: solve", total=len(options.attempts) + 2) as tick:
-            queue = list(options.attempts)
+        with progress.stage("cameras: solve", total=len(attempts) + 2) as tick:
+            queue = list(attempts)
             while queue and accepted is None:
                 attempt = queue.pop(0)
                 tick.note(attempt.name)
@@ -939,44 +1013,102 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
                 tick.advance()
                 log.info("attempt %s: %s", attempt.name, res.report)
                 for other, other_attempt in zip(results[:-1], tried):
-                    if not (res.report.passed and other.report.passed and _independent(attempt, other_attempt)):
+                    if not (res.report.passed and other.report.passed
+                            and _independent(attempt, other_attempt, options.focal_px is not None)):
                         continue
                     frel = abs(res.report.focal - other.report.focal) / max(res.report.focal, other.report.focal)
                     prel = _path_agreement(other, res)
                     comparisons.append((other.report.name, res.report.name, frel, prel))
+                    if prel <= options.path_agreement and frel <= options.focal_uncertain_spread:
+                        consistent.append((other, res, frel, prel))
                     if frel <= options.focal_agreement and prel <= options.path_agreement:
                         accepted = (other, res, frel, prel)
                         break
-                # (not when the rotation gate below refuses the clip whatever the attempts say)
-                if not queue and accepted is None and len(tried) == len(options.attempts) \
-                        and parallax.homography_residual_px >= options.rotation_residual_px:
+                if not queue and accepted is None and len(tried) == len(attempts) and options.focal_px is None:
                     queue += _settled_attempts(results, tried, max(w, h))
         reports = tuple(r.report for r in results)
-        # A homography explaining the wide-gap matches means rotation only, whatever the mapper made of it.
-        if accepted is None or parallax.homography_residual_px < options.rotation_residual_px:
+        if accepted is None and not consistent:
             raise _failure(results, parallax, options, n, comparisons)
-        a, b, frel, prel = accepted
+        a, b, frel, prel = accepted or min(consistent, key=lambda c: (c[2], c[3]))
         best = max((a, b), key=lambda r: (r.report.n_registered, -r.report.mean_reprojection_error_px))
         other = b if best is a else a
+        verdict, warnings = _grade(best.report, other.report, frel, parallax, options)
         diag = SolveDiagnostics(
-            verdict="trusted", focal=best.report.focal, k1=best.report.k1,
+            verdict=verdict, focal=best.report.focal, k1=best.report.k1,
             mean_reprojection_error_px=best.report.mean_reprojection_error_px,
             median_tri_angle_deg=best.report.median_tri_angle_deg, parallax=parallax, attempts=reports,
             chosen_attempt=best.report.name,
             agreement={"with": other.report.name, "focal_rel": frel, "path_rel": prel},
-            seconds=time.perf_counter() - t0, focal_determined=best.report.focal_determined)
-        progress.message(f"cameras: trusted solve ({best.report.name}, agrees with {other.report.name}: "
+            seconds=time.perf_counter() - t0, focal_determined=best.report.focal_determined,
+            warnings=warnings, focal_source="given" if options.focal_px is not None else "solved")
+        progress.message(f"cameras: {verdict} solve ({best.report.name}, agrees with {other.report.name}: "
                          f"focal {frel:.1%}, path {prel:.2%}); {best.report.n_registered}/{n} frames registered")
-        if diag.focal_determined is False:
-            lo, hi = best.report.focal_profile_px
-            progress.message(
-                f"cameras: warning: the footage does not pin the focal length (reprojection error "
-                f"{best.report.model_error_px:.3f} px at {best.report.focal:.0f} px, {lo:.3f} / {hi:.3f} px with the "
-                f"focal held {FOCAL_PROFILE_FACTORS[0]:g}x / {FOCAL_PROFILE_FACTORS[1]:g}x): poses are consistent, "
-                "but the depth relief scales with a focal the clip cannot confirm")
+        for warning in warnings:
+            progress.message(f"cameras: warning: {warning}")
         return _to_solve(best, n, w, h, fps, diag)
     finally:
         shutil.rmtree(root, ignore_errors=True)
+
+
+def _attempts_for(options: SolveOptions) -> tuple[Attempt, ...]:
+    """The attempts to run: with a known focal, the self-calibrating one is pointless and the focal starts
+    all equal (the keyframe settings and masks still differ between attempts)."""
+    if options.focal_px is None:
+        return options.attempts
+    return tuple(a for a in options.attempts if not a.map_focal and a.name != "wide-angle")
+
+
+def _refuse_without_parallax(parallax: ParallaxCheck, options: SolveOptions) -> None:
+    """NoParallaxError before any mapping when the wide-gap matches say the camera is static or only rotates."""
+    hint = ("depth from parallax needs a camera that moves through the scene (a hand-held or walking camera), "
+            "not one on a tripod")
+    if parallax.n_pairs == 0:
+        raise McfxError("no frames of the clip could be matched to frames 8 or more apart "
+                        "(too little texture, too much blur, or a cut)",
+                        "the camera solve needs a continuous shot of a textured static scene")
+    if parallax.median_displacement_px < options.static_displacement_px:
+        raise NoParallaxError(
+            f"the camera does not move: static scene points shift by a median of "
+            f"{parallax.median_displacement_px:.2f} px across {max(parallax.gaps)} frames "
+            f"(< {options.static_displacement_px:g} px)", hint)
+    if parallax.rotation_ratio < options.rotation_ratio:
+        raise NoParallaxError(
+            f"the camera only rotates (a pan or tilt, no translation): a pure rotation about the camera centre "
+            f"(focal {parallax.rotation_focal_px:.0f} px) explains the matches across {parallax.rotation_gap} frames "
+            f"to {parallax.rotation_residual_px:.2f} px (90th percentile), {parallax.rotation_ratio:.1f}x their "
+            f"epipolar noise of {parallax.epipolar_noise_px:.2f} px; parallax needs >= {options.rotation_ratio:g}x",
+            hint)
+
+
+def _grade(best: AttemptReport, other: AttemptReport, focal_rel: float, parallax: ParallaxCheck,
+           options: SolveOptions) -> tuple[str, tuple[str, ...]]:
+    """Verdict (the worst grade that applies) and one warning per reason, for an accepted pair of attempts."""
+    warnings, grades = [], ["trusted"]
+    if focal_rel > options.focal_agreement:
+        grades.append("focal uncertain")
+        warnings.append(f"attempts from different starting focals agree on the camera path but not on the focal "
+                        f"length ({best.focal:.0f} vs {other.focal:.0f} px, {focal_rel:.1%} apart): depth relief "
+                        f"scales with a focal the clip cannot confirm; pass --focal PX or --fov DEG if you know the lens")
+    elif best.focal_determined is False:
+        grades.append("focal uncertain")
+        lo, hi = best.focal_profile_px
+        warnings.append(
+            f"the footage does not pin the focal length (reprojection error {best.model_error_px:.3f} px at "
+            f"{best.focal:.0f} px, {lo:.3f} / {hi:.3f} px with the focal held {FOCAL_PROFILE_FACTORS[0]:g}x / "
+            f"{FOCAL_PROFILE_FACTORS[1]:g}x): poses are consistent, but the depth relief scales with a focal the "
+            "clip cannot confirm; pass --focal PX or --fov DEG if you know the lens")
+    low = []
+    if best.median_tri_angle_deg < options.low_parallax_tri_angle_deg:
+        low.append(f"median triangulation angle {best.median_tri_angle_deg:.1f} deg "
+                   f"(< {options.low_parallax_tri_angle_deg:g})")
+    if parallax.rotation_ratio < options.low_parallax_ratio:
+        low.append(f"a pure rotation leaves only {parallax.rotation_ratio:.1f}x the epipolar noise "
+                   f"(< {options.low_parallax_ratio:g}x)")
+    if low:
+        grades.append("low parallax")
+        warnings.append("the camera translates little against the scene's depth (" + "; ".join(low) +
+                        "): depth from parallax is noisier and covers less of the frame")
+    return max(grades, key=VERDICTS.index), tuple(warnings)
 
 
 def _settled_attempts(results: list[_Result], tried: list[Attempt], long_side: int) -> list[Attempt]:
@@ -999,10 +1131,12 @@ def _settled_attempts(results: list[_Result], tried: list[Attempt], long_side: i
                     focal_factor=focal / long_side)]
 
 
-def _independent(a: Attempt, b: Attempt) -> bool:
+def _independent(a: Attempt, b: Attempt, focal_known: bool = False) -> bool:
     """Whether agreement between two attempts is evidence: they must not share the focal length they
-    map with (a focal the data does not determine stays near its starting value in both)."""
-    return a.map_focal or b.map_focal or abs(a.focal_factor - b.focal_factor) > 0.05 * max(a.focal_factor, b.focal_factor)
+    map with (a focal the data does not determine stays near its starting value in both). With a known
+    focal (held fixed) agreement on the path is what counts, so any two attempts qualify."""
+    return focal_known or a.map_focal or b.map_focal or \
+        abs(a.focal_factor - b.focal_factor) > 0.05 * max(a.focal_factor, b.focal_factor)
 
 
 def _median_motion(scratch: _Scratch, oc: tuple[int, bool], a: int, b: int) -> float:
@@ -1018,9 +1152,9 @@ def _failure(results: list[_Result], parallax: ParallaxCheck, options: SolveOpti
     """The honest error for a clip without a trusted solve, with the numbers that led to it.
 
     Low parallax (NoParallaxError) when the evidence says so: a plausible solve with too small a
-    triangulation angle, a homography that explains the matches (pure rotation), or solves that register
-    frames only with nonsense intrinsics (the classic symptom of too little translation). Otherwise an
-    SfM failure (McfxError) naming the frames that did not register."""
+    triangulation angle, or solves that register frames only with nonsense intrinsics (the classic symptom
+    of too little translation). Otherwise an SfM failure (McfxError) naming the frames that did not
+    register. (Static and rotating cameras are refused before any mapping: `_refuse_without_parallax`.)"""
     reports = [r.report for r in results]
     best = max(results, key=lambda r: (r.report.passed, r.report.n_registered))
     summary = "; ".join(f"{r.name}: {r.n_registered}/{n} frames, {r.n_models} model(s)"
@@ -1031,10 +1165,10 @@ def _failure(results: list[_Result], parallax: ParallaxCheck, options: SolveOpti
     evidence = []
     if plausible and angle < options.min_tri_angle_deg:
         evidence.append(f"median triangulation angle {angle:.1f} deg (need >= {options.min_tri_angle_deg:g})")
-    if parallax.homography_residual_px < options.rotation_residual_px:
-        evidence.append(f"one homography explains the matches across {max(parallax.gaps)} frames to "
-                        f"{parallax.homography_residual_px:.2f} px (need >= {options.rotation_residual_px:g}: "
-                        f"the camera rotates, or the scene is too distant or flat for parallax)")
+    if not any(r.n_registered for r in reports) and parallax.rotation_ratio < options.low_parallax_ratio:
+        evidence.append(f"no attempt could start a model, and a pure rotation leaves only "
+                        f"{parallax.rotation_ratio:.1f}x the epipolar noise across {parallax.rotation_gap} frames "
+                        f"(parallax is there but small: < {options.low_parallax_ratio:g}x)")
     if bad_intrinsics and not plausible:
         evidence.append("the solves that register frames need implausible lens parameters ("
                         + ", ".join(f"|k1| {abs(r.k1):.2f}, focal {r.focal:.0f} px" for r in bad_intrinsics) + ")")
@@ -1042,7 +1176,8 @@ def _failure(results: list[_Result], parallax: ParallaxCheck, options: SolveOpti
         err: McfxError = NoParallaxError(
             "the camera translates too little for a trustworthy solve and depth from parallax: "
             + "; ".join(evidence) + f" [{summary}]",
-            "depth from parallax needs a camera that moves sideways through the scene, not one that only pans")
+            "depth from parallax needs a camera that moves sideways through the scene; if you know the lens, "
+            "--focal PX or --fov DEG removes the focal from what the clip must determine")
     else:
         missing = sorted(set(range(n)) - set(best.poses))
         passed = [r for r in reports if r.passed]
@@ -1062,7 +1197,8 @@ def _failure(results: list[_Result], parallax: ParallaxCheck, options: SolveOpti
                  f"({best.report.name}); " if missing else f"every frame registered in attempt {best.report.name}, but ")
         err = McfxError(
             f"camera solve failed: {where}{why} [{summary}]",
-            "try a steadier clip with more sideways camera motion, or pass person masks")
+            "if you know the lens, pass --focal PX or --fov DEG (the solve then only needs consistent poses); "
+            "otherwise try a steadier clip with more sideways camera motion, or pass person masks (--mattes)")
     err.attempts = tuple(reports)
     err.parallax = parallax
     return err

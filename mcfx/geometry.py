@@ -179,3 +179,80 @@ def umeyama_similarity(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndar
     s = float(np.trace(np.diag(S) @ D) / var_s) if var_s > 0 else 1.0
     t = mu_d - s * R @ mu_s
     return s, R, t
+
+
+# ---------------------------------------------------------------- rotation-only (pan) model
+
+@dataclass(frozen=True)
+class RotationFit:
+    """Best pure-rotation explanation of point matches between frame pairs (one pinhole focal for all).
+
+    focal: the fitted focal (px); rotations: (P, 3, 3) per pair, maps rays of frame a to rays of frame b;
+    residuals: per pair (M_k,) pixel distances in frame b between the match and K R K^-1 x_a.
+    """
+
+    focal: float
+    rotations: np.ndarray
+    residuals: tuple[np.ndarray, ...]
+
+
+def _rays(uv: np.ndarray, focal: float, centre: np.ndarray) -> np.ndarray:
+    d = np.concatenate([(uv - centre) / focal, np.ones((len(uv), 1))], axis=1)
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def _wahba(a: np.ndarray, b: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Rotation R minimising sum w |R a - b|^2 (rays (M, 3)); Kabsch via SVD."""
+    U, _, Vt = np.linalg.svd((b * w[:, None]).T @ a)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return U @ D @ Vt
+
+
+def _rotation_residuals(R: np.ndarray, ua: np.ndarray, ub: np.ndarray, focal: float, centre: np.ndarray) -> np.ndarray:
+    r = _rays(ua, focal, centre) @ R.T
+    z = np.where(r[:, 2] > 1e-6, r[:, 2], 1e-6)  # rays turned behind the camera: huge residual, as they should
+    uv = r[:, :2] / z[:, None] * focal + centre
+    return np.linalg.norm(uv - ub, axis=1)
+
+
+def fit_rotation_only(matches: list[tuple[np.ndarray, np.ndarray]], width: int, height: int,
+                      focal: float | None = None, huber_px: float = 1.0) -> RotationFit:
+    """Fit x_b ~ K R_k K^-1 x_a to the matches (ua (M, 2), ub (M, 2)) of each pair k: a camera that only
+    rotates (about its centre), one unknown focal shared by the pairs (or the given one), principal point
+    at the image centre. What a pan cannot explain is parallax, i.e. camera translation.
+
+    The focal is scanned on a log grid (0.25-4 x the long side, then refined around the best); at each
+    focal every pair's rotation is the weighted Wahba solution with Huber weights (a few reweightings), and
+    the score is the median residual over all matches. Points are matched pixels in one convention
+    (the centre is (width/2, height/2) in the matches' own pixel convention: pass consistent coordinates).
+    """
+    centre = np.array([width / 2.0, height / 2.0])
+    long_side = float(max(width, height))
+    matches = [(np.asarray(a, np.float64), np.asarray(b, np.float64)) for a, b in matches if len(a) >= 3]
+    if not matches:
+        raise ValueError("fit_rotation_only needs at least one pair with 3 or more matches")
+
+    def at_focal(f: float) -> tuple[float, list[np.ndarray], list[np.ndarray]]:
+        rots, res = [], []
+        for ua, ub in matches:
+            ra, rb = _rays(ua, f, centre), _rays(ub, f, centre)
+            w = np.ones(len(ua))
+            for _ in range(3):
+                R = _wahba(ra, rb, w)
+                e = _rotation_residuals(R, ua, ub, f, centre)
+                w = np.minimum(1.0, huber_px / np.maximum(e, 1e-9))
+            rots.append(R)
+            res.append(e)
+        return float(np.median(np.concatenate(res))), rots, res
+
+    if focal is not None:
+        _, rots, res = at_focal(float(focal))
+        return RotationFit(float(focal), np.array(rots), tuple(res))
+    grid = long_side * np.geomspace(0.25, 4.0, 25)
+    scores = [at_focal(f)[0] for f in grid]
+    k = int(np.argmin(scores))
+    lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
+    fine = np.geomspace(lo, hi, 13)
+    best = min(fine, key=lambda f: at_focal(f)[0])
+    _, rots, res = at_focal(float(best))
+    return RotationFit(float(best), np.array(rots), tuple(res))

@@ -209,7 +209,7 @@ def test_real_clip_lucia_subset():
     assert solve.registered.mean() >= 0.9
     d = solve.diagnostics
     assert d.agreement["focal_rel"] <= 0.1 and d.agreement["path_rel"] <= 0.03
-    assert d.median_tri_angle_deg >= SolveOptions().min_tri_angle_deg and abs(d.k1) < 0.3
+    assert d.median_tri_angle_deg >= SolveOptions().low_parallax_tri_angle_deg and abs(d.k1) < 0.3
 
 
 @pytest.mark.slow
@@ -238,12 +238,13 @@ def test_real_clip_parkour_wide_angle_lens():
     assert np.linalg.norm(np.diff(c, axis=0), axis=1).sum() < 1.3 * np.linalg.norm(c[-1] - c[0])
 
 
-def test_pure_rotation_gives_no_parallax():
+def test_pure_rotation_is_refused_before_mapping_with_the_rotation_evidence():
     clip = cached_clip(dataclasses.replace(SMALL_SYNTH_CONFIG, camera_motion="rotation"))
-    with pytest.raises(NoParallaxError, match="translates too little.*homography explains") as info:
+    with pytest.raises(NoParallaxError, match=r"only rotates.*pure rotation.*explains the matches") as info:
         solve_cameras(clip.frames, clip.person_ids > 0, fps=clip.fps)
-    assert len(info.value.attempts) == len(SolveOptions().attempts)  # it tried, then refused honestly
-    assert "settled" not in [a.name for a in info.value.attempts]  # no extra attempt for a clip the gate refuses
+    assert not hasattr(info.value, "attempts")  # the wide-gap matches decided it: no mapping attempt ran
+    ratio = float(info.value.problem.split("x their epipolar noise")[0].split(", ")[-1])
+    assert ratio < SolveOptions().rotation_ratio
 
 
 # ---------------------------------------------------------------- command line
