@@ -1,6 +1,17 @@
-"""Camera solve on a generated clip: time and accuracy of mcfx's strategy vs a plain COLMAP run.
+"""Camera solve: verdicts over a wide generated family and the real clips; time vs a plain COLMAP run.
 
-    python benchmarks/bench_cameras.py [--frames 60] [--width 512 --height 288]
+    python benchmarks/bench_cameras.py [--part speed,family,real] [--frames 60] [--family-size 36]
+
+Part "family" (`mcfx.synth.camera_family`: rooms 5-8 x 5-11 m, fov 40-90 deg, plaster or mural back walls,
+pans, static cameras and 0-1.5 m of travel, shake on and off): every member is solved with the rotation
+gate switched off, so each row shows what the solve would deliver, then the default gate
+(`cameras._refuse_without_parallax`, a pure function of the pre-check numbers) is applied: the verdict
+column is exactly what `mcfx cameras` says. Camera-centre error after a similarity alignment to ground
+truth, % of the path. Rows are split into the members thresholds were chosen on ("tune") and the others
+("report"); each part ends with median / worst. Part "real": the clips in ../shared/data with their
+annotation masks (bedroom without). Raw rows also go to benchmarks/out/cameras_<part>.jsonl.
+
+Part "speed" (one generated clip):
 
 Rows (all measured in this run, on the same clip):
 - plain COLMAP: every frame, SIFT first_octave=0, `match_sequential` defaults, default incremental mapping
@@ -69,15 +80,169 @@ def plain_colmap(frames: np.ndarray) -> tuple[dict[int, np.ndarray], float]:
         shutil.rmtree(root, ignore_errors=True)
 
 
+OUT = Path(__file__).resolve().parent / "out"
+REAL_CLIPS = ("lucia", "parkour", "hike", "dance-twirl", "breakdance", "rollerblade", "dance-jump", "swing",
+              "stroller", "bedroom")
+
+
+def _solve_row(frames: np.ndarray, masks, fps: float, gt_centres=None, gt_focal=None) -> dict:
+    """Solve with the rotation gate off, then apply the default gate to the pre-check numbers."""
+    from mcfx.errors import McfxError
+
+    defaults = C.SolveOptions()
+    ungated = dataclasses.replace(defaults, rotation_ratio=0.0)
+    row: dict = {}
+    t0 = time.perf_counter()
+    try:
+        solve = C.solve_cameras(frames, masks, fps=fps, options=ungated)
+        d = solve.diagnostics
+        row.update(solved=True, verdict=d.verdict, focal=d.focal, tri=d.median_tri_angle_deg,
+                   registered=int(solve.registered.sum()), warnings=list(d.warnings),
+                   parallax=dataclasses.asdict(d.parallax), attempt=d.chosen_attempt, agreement=d.agreement)
+        if gt_centres is not None:
+            est = np.array([c.center for c in solve.cameras])
+            row["centre_error_mean"], row["centre_error_max"] = centre_error(est, gt_centres)
+        try:
+            C._refuse_without_parallax(d.parallax, defaults)
+        except McfxError as gate:
+            row.update(verdict="refused", reason=gate.problem)
+    except McfxError as err:
+        p = getattr(err, "parallax", None)
+        row.update(solved=False, verdict="refused", reason=err.problem,
+                   parallax=dataclasses.asdict(p) if p is not None else None)
+        if p is not None:
+            try:
+                C._refuse_without_parallax(p, defaults)
+            except McfxError as gate:
+                row["reason"] = gate.problem
+    row["seconds"] = time.perf_counter() - t0
+    if gt_focal is not None:
+        row["gt_focal"] = float(gt_focal)
+    return row
+
+
+def _reason(row: dict) -> str:
+    r = row.get("reason", "")
+    for key, short in (("only rotates", "rotation only"), ("does not move", "static"),
+                       ("translates too little", "low parallax"), ("camera solve failed", "solve failed")):
+        if key in r:
+            return short
+    return r[:40]
+
+
+def _fmt(x, spec=".2f") -> str:
+    return "–" if x is None or (isinstance(x, float) and not np.isfinite(x)) else format(x, spec)
+
+
+def family_part(size: int) -> None:
+    import json
+
+    from conftest import cached_clip
+    from mcfx.synth import camera_family
+
+    OUT.mkdir(exist_ok=True)
+    rows = []
+    with open(OUT / "cameras_family.jsonl", "w") as log_file:
+        for m in camera_family(size):
+            clip = cached_clip(m.config)
+            row = {"name": m.name, "split": m.split, "kind": m.kind, "travel_m": m.travel_m,
+                   **_solve_row(clip.frames, clip.person_ids > 0, clip.fps,
+                                np.array([c.center for c in clip.cameras]), clip.K[0, 0])}
+            rows.append(row)
+            log_file.write(json.dumps(row, default=float) + "\n")
+            log_file.flush()
+            print(f"{m.name}: {row['verdict']} {_reason(row)} err {_fmt(row.get('centre_error_mean'))} "
+                  f"ratio {_fmt((row.get('parallax') or {}).get('rotation_ratio'), '.1f')} {row['seconds']:.0f}s",
+                  file=sys.stderr, flush=True)
+    print("\n### Generated family: verdict vs ground truth\n")
+    print("| clip | split | kind | travel (m) | rotation ratio | tri. angle | verdict | focal / GT (px) "
+          "| centre error mean / max (% path) | s |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for r in sorted(rows, key=lambda r: (r["split"], r["kind"], r["travel_m"])):
+        ratio = (r.get("parallax") or {}).get("rotation_ratio")
+        err = (f"{_fmt(r.get('centre_error_mean'))} / {_fmt(r.get('centre_error_max'))}"
+               if r.get("solved") else "–")
+        verdict = r["verdict"] + (f" ({_reason(r)})" if r["verdict"] == "refused" else "")
+        focal = f"{_fmt(r.get('focal'), '.0f')} / {r['gt_focal']:.0f}"
+        print(f"| {r['name']} | {r['split']} | {r['kind']} | {r['travel_m']:.2f} | {_fmt(ratio, '.1f')} | "
+              f"{_fmt(r.get('tri'), '.1f')} | {verdict} | {focal} | {err} | {r['seconds']:.0f} |")
+    print("\n| split | group | clips | delivered | refused | centre error of delivered: median / worst (% path) |")
+    print("|---|---|---|---|---|---|")
+    for split in ("tune", "report"):
+        groups = {"travel >= 0.5 m": lambda r: r["kind"] == "translating" and r["travel_m"] >= 0.5,
+                  "travel < 0.5 m": lambda r: r["kind"] == "translating" and r["travel_m"] < 0.5,
+                  "rotation / static": lambda r: r["kind"] != "translating"}
+        for group, keep in groups.items():
+            sel = [r for r in rows if r["split"] == split and keep(r)]
+            delivered = [r for r in sel if r["verdict"] != "refused"]
+            errs = [r["centre_error_mean"] for r in delivered]
+            print(f"| {split} | {group} | {len(sel)} | {len(delivered)} | {len(sel) - len(delivered)} | "
+                  + (f"{np.median(errs):.2f} / {np.max(errs):.2f}" if errs else "–") + " |")
+
+
+def _load_real(name: str):
+    shared = Path(__file__).resolve().parents[2] / "shared" / "data"
+    if name == "bedroom":
+        files, masks_dir = sorted((shared / "sam2_bedroom" / "frames").glob("*.jpg")), None
+    else:
+        files = sorted((shared / "davis2016" / name / "JPEGImages").glob("*.jpg"))
+        masks_dir = shared / "davis2016" / name / "Annotations"
+    if not files:
+        return None, None
+    frames = np.stack([cv2.resize(cv2.imread(str(f))[:, :, ::-1], (512, 288), interpolation=cv2.INTER_AREA)
+                       for f in files])
+    masks = None if masks_dir is None else np.stack(
+        [cv2.resize(cv2.imread(str(masks_dir / (f.stem + ".png")), 0), (512, 288),
+                    interpolation=cv2.INTER_NEAREST) > 127 for f in files])
+    return np.ascontiguousarray(frames), masks
+
+
+def real_part() -> None:
+    import json
+
+    OUT.mkdir(exist_ok=True)
+    print("\n### Real clips (annotation masks; bedroom without)\n")
+    print("| clip | frames | rotation ratio (gap) | verdict | registered | focal (px) | tri. angle | agreement "
+          "(focal / path) | warnings / reason | s |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    with open(OUT / "cameras_real.jsonl", "w") as log_file:
+        for name in REAL_CLIPS:
+            frames, masks = _load_real(name)
+            if frames is None:
+                continue
+            row = {"name": name, "frames": len(frames), **_solve_row(frames, masks, 24.0)}
+            log_file.write(json.dumps(row, default=float) + "\n")
+            p = row.get("parallax") or {}
+            ag = row.get("agreement") or {}
+            notes = row.get("reason", "") if row["verdict"] == "refused" else "; ".join(row.get("warnings", []))
+            print(f"| {name} | {len(frames)} | {_fmt(p.get('rotation_ratio'), '.1f')} ({p.get('rotation_gap', '–')}) | "
+                  f"{row['verdict']} | {row.get('registered', '–')} | {_fmt(row.get('focal'), '.0f')} | "
+                  f"{_fmt(row.get('tri'), '.1f')} | "
+                  + (f"{ag['focal_rel']:.1%} / {ag['path_rel']:.2%}" if ag else "–")
+                  + f" | {notes[:160]} | {row['seconds']:.0f} |", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--part", default="speed,family,real", help="comma-separated: speed, family, real")
+    ap.add_argument("--family-size", type=int, default=36)
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--width", type=int, default=512)
     ap.add_argument("--height", type=int, default=288)
     args = ap.parse_args()
+    parts = set(args.part.split(","))
+    C._quiet_colmap()
+    if "family" in parts:
+        family_part(args.family_size)
+    if "real" in parts:
+        real_part()
+    if "speed" in parts:
+        speed_part(args)
+
+
+def speed_part(args) -> None:
     from conftest import cached_clip
 
-    C._quiet_colmap()
     cfg = SceneConfig(n_frames=args.frames, width=args.width, height=args.height, seed=0, n_people=2, static_people=0)
     clip = cached_clip(cfg)
     gt = np.array([c.center for c in clip.cameras])

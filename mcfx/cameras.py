@@ -327,7 +327,8 @@ class CameraSolve:
             out.update({"verdict": d.verdict, "mean_reprojection_error_px": d.mean_reprojection_error_px,
                         "median_triangulation_angle_deg": d.median_tri_angle_deg, "k1": d.k1,
                         "attempt": d.chosen_attempt, "agreement": d.agreement, "seconds": d.seconds,
-                        "focal_determined": d.focal_determined})
+                        "focal_determined": d.focal_determined, "focal_source": d.focal_source,
+                        "warnings": list(d.warnings), "rotation_ratio": d.parallax.rotation_ratio})
         return out
 
     @classmethod

@@ -11,6 +11,7 @@ The stage modules themselves never touch the workspace.
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -42,8 +43,18 @@ class DepthOptions:
     exports: tuple[str, ...] = ()
     max_frames: int | None = None
     force: bool = False
+    focal_px: float | None = None  # known focal length in the source's pixels (held fixed by the camera solve)
+    fov_deg: float | None = None   # ... or the lens's horizontal field of view
 
     def __post_init__(self) -> None:
+        if self.focal_px is not None and self.fov_deg is not None:
+            raise McfxError("both a focal length and a field of view were given", "pass only one of --focal / --fov")
+        if self.focal_px is not None and not self.focal_px > 0:
+            raise McfxError(f"--focal must be a positive number of pixels, got {self.focal_px}",
+                            "pass the focal length in pixels of the source video, e.g. --focal 1450")
+        if self.fov_deg is not None and not 1.0 <= self.fov_deg <= 170.0:
+            raise McfxError(f"--fov must be a horizontal field of view between 1 and 170 degrees, got {self.fov_deg}",
+                            "e.g. --fov 65 for a typical phone's main camera")
         if self.engine not in ENGINES:
             raise McfxError(f"unknown engine {self.engine!r}", f"choose one of {', '.join(ENGINES)}")
         bad = [e for e in self.exports if e not in EXPORT_KINDS]
@@ -61,6 +72,7 @@ class DepthSummary:
     engine: str
     verdict: str
     frames_by_engine: dict[str, int] = field(default_factory=dict)
+    camera_warnings: list[str] = field(default_factory=list)
     registered: int = 0
     focal_px: float | None = None
     parallax_coverage: float | None = None
@@ -80,15 +92,19 @@ def stage_cameras(ws: Workspace, frames: np.ndarray, masks: np.ndarray | None, o
     """Camera solve -> cameras.json + sparse.npz. Returns the CameraSolve (or raises NoParallaxError)."""
     from mcfx import cameras
 
-    stage = ws.stage("cameras", {"version": cameras.SOLVER_VERSION, "masks": masks is not None},
-                     depends_on=["people_initial"] if masks is not None else [],
+    focal = known_focal(options, ws.source_size, ws.working_size)
+    params = {"version": cameras.SOLVER_VERSION, "masks": masks is not None}
+    if focal is not None:
+        params["focal_px"] = round(focal, 3)
+    stage = ws.stage("cameras", params, depends_on=["people_initial"] if masks is not None else [],
                      outputs=["cameras.json", "sparse.npz"])
     if stage.done and not options.force:
         progress.message("cameras: cached")
         return cameras.load_solve(ws.path)
     stage.begin(force=options.force)
     try:
-        solve = cameras.solve_cameras(frames, fps=ws.fps, masks=masks, progress=progress)
+        solve = cameras.solve_cameras(frames, fps=ws.fps, masks=masks, progress=progress,
+                                      options=cameras.SolveOptions(focal_px=focal))
     except NoParallaxError as err:
         ws.manifest["stages"]["cameras"]["verdict"] = err.problem
         ws.save_manifest()
@@ -96,6 +112,15 @@ def stage_cameras(ws: Workspace, frames: np.ndarray, masks: np.ndarray | None, o
     cameras.save_solve(ws.path, solve)
     stage.finish(solve.summary())
     return solve
+
+
+def known_focal(options: DepthOptions, source_size: tuple[int, int], working_size: tuple[int, int]) -> float | None:
+    """The user's focal length (--focal in source pixels, or --fov across the width) at working resolution."""
+    if options.focal_px is not None:
+        return float(options.focal_px) * working_size[0] / source_size[0]
+    if options.fov_deg is not None:
+        return working_size[0] / 2.0 / math.tan(math.radians(options.fov_deg) / 2.0)
+    return None
 
 
 def stage_pairs(ws: Workspace, solve, options: DepthOptions, progress: Progress) -> list:
@@ -372,11 +397,12 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
     with ws.lock():
         frames = ws.frames()
         verdict = "solved"
+        camera_warnings: list[str] = []
         have_parallax = True
         try:
             solve, _ = solve_and_pair(ws, options, progress)
-            if solve.diagnostics is not None and solve.diagnostics.focal_determined is False:
-                verdict = "solved (the footage does not pin the focal length: depth relief is uncertain)"
+            if solve.diagnostics is not None:
+                verdict, camera_warnings = solve.diagnostics.verdict, list(solve.diagnostics.warnings)
         except NoParallaxError as err:
             if options.weights is None and checkpoints.find_installed(3) is None:
                 raise NoParallaxError(err.problem, (err.hint + "; " if err.hint else "") +
@@ -432,7 +458,7 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
         coverage = ws.manifest["stages"].get("parallax", {}).get("summary", {}).get("coverage")
         summary = DepthSummary(
             workspace=str(ws.path), frames=ws.n_frames, working_size=ws.working_size, engine=engine_name,
-            verdict=verdict, frames_by_engine={engine_name: ws.n_frames},
+            verdict=verdict, frames_by_engine={engine_name: ws.n_frames}, camera_warnings=camera_warnings,
             registered=int(solve.registered.sum()) if solve is not None else 0,
             focal_px=float(cams[0].K[0, 0]), parallax_coverage=coverage,
             temporal_consistency=consistency,

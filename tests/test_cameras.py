@@ -247,7 +247,96 @@ def test_pure_rotation_is_refused_before_mapping_with_the_rotation_evidence():
     assert ratio < SolveOptions().rotation_ratio
 
 
+def test_rotation_only_fit_recovers_a_pan_and_not_a_dolly():
+    from scipy.spatial.transform import Rotation
+
+    from mcfx.geometry import fit_rotation_only
+
+    rot = lambda v: Rotation.from_rotvec(v).as_matrix()  # noqa: E731
+
+    rng = np.random.default_rng(3)
+    K = np.array([[300.0, 0, 128], [0, 300.0, 72], [0, 0, 1]])
+    pts = np.c_[rng.uniform(-3, 3, 400), rng.uniform(-1.5, 1.5, 400), rng.uniform(2, 8, 400)]
+
+    def view(R, c):
+        x = (pts - c) @ R.T @ K.T
+        return x[:, :2] / x[:, 2:]
+
+    ua = view(np.eye(3), np.zeros(3))
+    pan = [(ua, view(rot([0.0, 0.15, 0.02]), np.zeros(3)) + rng.normal(0, 0.3, (400, 2)))]
+    fit = fit_rotation_only(pan, 256, 144)
+    assert abs(fit.focal / 300 - 1) < 0.03 and np.quantile(fit.residuals[0], 0.9) < 1.0
+    dolly = [(ua, view(rot([0.0, 0.05, 0.0]), np.array([0.4, 0.0, 0.0])) + rng.normal(0, 0.3, (400, 2)))]
+    assert np.quantile(fit_rotation_only(dolly, 256, 144).residuals[0], 0.9) > 5.0
+
+
+def test_grades_name_every_reason():
+    from mcfx.cameras import ParallaxCheck, _grade
+
+    opts = SolveOptions()
+    good = ParallaxCheck(20.0, 0.8, (8, 16), 8, 900, rotation_ratio=12.0)
+    rep = dataclasses.replace(_result("a", 500.0, 0.3).report, median_tri_angle_deg=6.0)
+    assert _grade(rep, rep, 0.02, good, opts) == ("trusted", ())
+    verdict, warnings = _grade(rep, dataclasses.replace(rep, focal=420.0), 0.16, good, opts)
+    assert verdict == "focal uncertain" and "--focal" in warnings[0]
+    weak = dataclasses.replace(good, rotation_ratio=4.0)
+    verdict, warnings = _grade(dataclasses.replace(rep, median_tri_angle_deg=2.0), rep, 0.16, weak, opts)
+    assert verdict == "low parallax" and len(warnings) == 2  # the worse grade wins, both reasons are said
+
+
+@pytest.mark.slow
+def test_pan_and_dolly_of_one_room_get_the_right_verdicts():
+    from mcfx.synth import pan_and_dolly
+
+    pan_cfg, dolly_cfg = pan_and_dolly(seed=2)
+    pan, dolly = cached_clip(pan_cfg), cached_clip(dolly_cfg)
+    with pytest.raises(NoParallaxError, match="only rotates"):
+        solve_cameras(pan.frames, pan.person_ids > 0, fps=pan.fps)
+    solve = solve_cameras(dolly.frames, dolly.person_ids > 0, fps=dolly.fps)
+    assert solve.diagnostics.verdict in ("trusted", "focal uncertain") and solve.registered.all()
+    assert _centre_errors(solve.cameras, dolly.cameras).mean() < 0.01
+
+
+@pytest.mark.slow
+def test_one_dominant_textured_plane_and_a_known_focal():
+    """A mural covers the back wall: one homography explains most matches although the camera translates
+    (the old gate refused such clips). With --focal the solve keeps the given focal exactly."""
+    cfg = dataclasses.replace(SMALL_SYNTH_CONFIG, n_frames=40, back_wall="mural", camera_motion="lateral",
+                              camera_travel=0.8, seed=5, room_depth=6.0)
+    clip = cached_clip(cfg)
+    solve = solve_cameras(clip.frames, clip.person_ids > 0, fps=clip.fps)
+    assert solve.diagnostics.parallax.homography_residual_px < 0.45  # what the old gate refused on
+    assert solve.diagnostics.verdict != "refused" and _centre_errors(solve.cameras, clip.cameras).mean() < 0.01
+    given = 1.1 * clip.K[0, 0]  # a slightly wrong lens: held, not re-estimated
+    known = solve_cameras(clip.frames, clip.person_ids > 0, fps=clip.fps, options=SolveOptions(focal_px=given))
+    assert known.cameras[0].K[0, 0] == pytest.approx(given, rel=1e-9)
+    assert known.diagnostics.focal_source == "given" and known.diagnostics.focal_determined is None
+    assert _centre_errors(known.cameras, clip.cameras).mean() < 0.02
+
+
 # ---------------------------------------------------------------- command line
+
+def test_cli_json_carries_the_verdict_grade_and_the_fov_option(tmp_path):
+    from click.testing import CliRunner
+
+    from mcfx.cli import main
+
+    clip = cached_clip(dataclasses.replace(SMALL_SYNTH_CONFIG, n_frames=30, camera_travel=1.2))
+    video = clip.write_video(tmp_path / "dolly.mp4")
+    fov = 2 * np.degrees(np.arctan(clip.width / 2 / clip.K[0, 0]))
+    result = CliRunner().invoke(main, ["cameras", str(video), "-o", str(tmp_path / "ws"), "-q", "--json",
+                                       "--fov", f"{fov:.4f}"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)
+    assert summary["verdict"] in ("trusted", "focal uncertain", "low parallax")
+    assert summary["focal_px"] == pytest.approx(clip.K[0, 0], rel=1e-3) and summary["focal_source"] == "given"
+    doc = json.loads((tmp_path / "ws" / "cameras.json").read_text())
+    assert doc["solve"]["verdict"] == summary["verdict"] and "warnings" in doc["solve"]
+    bad = CliRunner().invoke(main, ["cameras", str(video), "-o", str(tmp_path / "ws2"), "-q", "--fov", "200"])
+    assert bad.exit_code == 2 and bad.stderr.startswith("error: --fov must be")
+
+
+
 
 def test_cli_static_clip_one_line_error_and_consistent_workspace(tmp_path):
     from click.testing import CliRunner

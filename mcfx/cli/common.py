@@ -33,6 +33,15 @@ def fps_option(func):
                         help="Frame rate of an image-sequence folder (default 24).")(func)
 
 
+def lens_options(func):
+    """--focal / --fov: a known lens, so the camera solve holds the focal length instead of estimating it."""
+    func = click.option("--fov", "fov_deg", type=float, default=None, metavar="DEG",
+                        help="Known horizontal field of view of the lens (degrees); the solve keeps it fixed.")(func)
+    func = click.option("--focal", "focal_px", type=float, default=None, metavar="PX",
+                        help="Known focal length in pixels of the source video; the solve keeps it fixed.")(func)
+    return func
+
+
 def make_progress(quiet: bool, as_json: bool) -> Progress:
     """Progress goes to stderr, so it never mixes with --json on stdout; --quiet silences it."""
     return Progress(quiet=quiet)
