@@ -171,8 +171,8 @@ class AttemptReport:
     @property
     def focal_determined(self) -> bool | None:
         """Whether a focal 30-40 % off fits the keyframe model clearly (10 %) worse; None when not measured."""
-        if not np.isfinite(self.model_error_px):
-            return None
+        if not np.isfinite(self.model_error_px) or all(np.isnan(e) for e in self.focal_profile_px):
+            return None  # not measured (or the focal was given)
         worse = [e if np.isfinite(e) else np.inf for e in self.focal_profile_px]
         return bool(min(worse) > FOCAL_PROFILE_MARGIN * self.model_error_px)
 
