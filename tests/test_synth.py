@@ -507,3 +507,71 @@ def test_pan_and_dolly_share_the_room():
     assert np.abs(ca - ca[0]).max() < 1e-12 and 1.1 < np.linalg.norm(cb[-1] - cb[0]) < 1.3
     yaw = [np.degrees(np.arctan2(s.world_to_cam[[0, -1], 2, 0], s.world_to_cam[[0, -1], 2, 2])) for s in (a, b)]
     assert np.abs(yaw[0] - yaw[1]).max() < 1.5  # both sweep about the same views
+
+
+# --- pans made by turning one's body (SceneConfig.pivot_m, camera_family(pivot_pans=...)) -------------------
+
+def _centres(T: np.ndarray) -> np.ndarray:
+    return np.einsum("nji,nj->ni", T[:, :3, :3], -T[:, :3, 3])
+
+
+def test_pivot_m_default_key_validation_and_other_motions():
+    from mcfx.synth.scene import build_scene
+
+    assert SceneConfig(pivot_m=0.0) == SceneConfig() and SceneConfig(pivot_m=0.0).key() == SceneConfig().key()
+    assert SceneConfig(camera_motion="rotation", pivot_m=0.3).key(include_source=False) != \
+        SceneConfig(camera_motion="rotation").key(include_source=False)
+    assert SceneConfig(n_frames=60, width=512, height=288, seed=0, n_people=2, static_people=0,
+                       pivot_m=0.0).key(include_source=False) == "35f4eec83ae4c26c"  # as recorded before pivot_m
+    for bad in (dict(pivot_m=-0.1), dict(pivot_m=1.2), dict(pivot_m=float("nan")),
+                dict(camera_motion="rotation", pivot_m=1.0, rotation_deg=120.0)):  # would swing 0.5 m back
+        with pytest.raises(ValueError):
+            SceneConfig(**bad)
+    SceneConfig(camera_motion="rotation", pivot_m=1.0, rotation_deg=-70.0)
+    # only "rotation" uses it: the other motions give the same camera path
+    for motion in ("handheld", "lateral", "forward", "static"):
+        cfg = SceneConfig(n_frames=5, seed=2, camera_motion=motion)
+        a, b = build_scene(cfg).world_to_cam, build_scene(SceneConfig(**{**cfg.to_dict(), "pivot_m": 0.4})).world_to_cam
+        assert np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("jitter, deg", [(0.0, 25.0), (1.0, -18.0)])
+def test_pivot_pan_swings_the_centre_round_an_axis_behind_it(jitter, deg):
+    """A tiny pivot clip: centres on a horizontal circle of radius pivot_m round one vertical axis, that axis
+    pivot_m behind the camera, the viewing direction exactly that of the pivot_m 0 pan (turning by rotation_deg),
+    and the first-to-last chord 2 * pivot_m * sin(|rotation_deg| / 2)."""
+    from mcfx.synth.scene import build_scene
+
+    pivot = 0.3
+    cfg = SceneConfig(n_frames=8, width=64, height=36, seed=4, n_people=1, camera_motion="rotation",
+                      rotation_deg=deg, jitter=jitter, pivot_m=pivot)
+    clip = generate_clip(cfg)
+    T = clip.world_to_cam
+    c = np.array([cam.center for cam in clip.cameras])
+    assert np.allclose(c, _centres(T), atol=1e-9)
+    assert np.ptp(c[:, 1]) < 1e-12  # a horizontal circle
+    # the circle's centre in x-z from |c - a|^2 = r^2 (linear in a and r^2 - |a|^2)
+    A = np.column_stack([2 * c[:, 0], 2 * c[:, 2], np.ones(len(c))])
+    sol = np.linalg.lstsq(A, c[:, 0] ** 2 + c[:, 2] ** 2, rcond=None)[0]
+    axis = sol[:2]
+    radius = np.sqrt(sol[2] + axis @ axis)
+    assert radius == pytest.approx(pivot, abs=1e-9)
+    assert np.allclose(np.hypot(c[:, 0] - axis[0], c[:, 2] - axis[1]), pivot, atol=1e-9)
+    chord = 2 * pivot * np.sin(np.radians(abs(deg)) / 2)
+    assert np.linalg.norm(c[-1] - c[0]) == pytest.approx(chord, rel=1e-9) and 0.05 < chord < 0.15
+    # the viewing direction: bit for bit that of the pure pan, which turns by rotation_deg
+    pure = build_scene(SceneConfig(**{**cfg.to_dict(), "pivot_m": 0.0})).world_to_cam
+    assert np.array_equal(T[:, :3, :3], pure[:, :3, :3]) and np.abs(_centres(pure) - _centres(pure)[0]).max() < 1e-12
+    R0, R1 = T[0, :3, :3], T[-1, :3, :3]
+    turn = np.degrees(np.arccos(np.clip((np.trace(R1 @ R0.T) - 1) / 2, -1, 1)))
+    assert abs(turn - abs(deg)) < (1e-6 if jitter == 0 else 1.5)
+    # the centre swept the same angle round the axis, and the axis stands behind the camera
+    v0, v1 = c[0, [0, 2]] - axis, c[-1, [0, 2]] - axis
+    swept = np.degrees(np.arccos(np.clip(v0 @ v1 / pivot ** 2, -1, 1)))
+    assert swept == pytest.approx(abs(deg), abs=1e-6)
+    if jitter == 0:
+        view = T[:, 2, [0, 2]] / np.linalg.norm(T[:, 2, [0, 2]], axis=1, keepdims=True)  # optical axes, horizontal
+        assert np.allclose(c[:, [0, 2]] - pivot * view, axis, atol=1e-9)
+    # at mid-pan the centre is where the pure pan keeps it
+    assert np.min(np.linalg.norm(c - _centres(pure)[0], axis=1)) < pivot * np.radians(abs(deg)) / 7
+

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
@@ -16,7 +17,8 @@ ROOM_DEPTH_RANGE = (4.0, 20.0)
 
 # Fields added after GENERATOR_VERSION 1. key() hashes them only when they differ from their defaults, so the
 # cache keys of configs that do not use them stay what they were (their clips are unchanged as well).
-_LATER_FIELDS = {"room_width": None, "room_depth": None, "back_wall": "plaster", "person_scale": 1.0}
+_LATER_FIELDS = {"room_width": None, "room_depth": None, "back_wall": "plaster", "person_scale": 1.0, "pivot_m": 0.0}
+PIVOT_RANGE = (0.0, 1.0)  # metres between the camera centre and the vertical axis a "rotation" pans about
 
 
 @dataclass(frozen=True)
@@ -30,8 +32,9 @@ class SceneConfig:
                   2 cm and 1 degree, around one spot, still looking at the same point);
       "lateral":  the same travel with a fixed viewing direction (plus jitter);
       "forward":  travel along the viewing direction;
-      "rotation": no translation at all, the camera pans by rotation_deg (no parallax; a negative angle
-                  pans the other way); jitter then shakes only the angles, the centre stays fixed;
+      "rotation": the camera pans by rotation_deg (a negative angle pans the other way). With pivot_m 0 there
+                  is no translation at all (no parallax); jitter then shakes only the angles, the centre stays
+                  fixed. See pivot_m for a pan made by turning one's body;
       "static":   one fixed pose for every frame (no jitter).
     jitter scales the hand-held shake (0 = none). fov_deg is the horizontal field of view.
     shadows darkens the floor under each person (soft contact shadows; frames only, so frames differ from
@@ -53,6 +56,19 @@ class SceneConfig:
                   (one homography explains most of them even while the camera translates).
       person_scale: multiplies every person's height, and with it their whole body and stride (0.6 ~ children,
                   1.15 ~ tall adults; default heights are 1.6-1.88 m). Allowed 0.3-1.5.
+
+    Camera (default reproduces the clips made before this field existed, bit for bit):
+      pivot_m:    for camera_motion "rotation" only (no effect on the other motions): the pan turns about a
+                  vertical axis pivot_m metres behind the camera centre (measured horizontally, against the
+                  viewing direction before any shake), like a person turning their body with a phone held out in front. The
+                  viewing direction turns exactly as with pivot_m 0 (same angles, same jitter); the centre
+                  moves on the horizontal circle of radius pivot_m around that axis, through its pivot_m-0
+                  position when the pan is half done, so from the first frame to the last it travels a chord of
+                  2 * pivot_m * sin(|rotation_deg| / 2) (a few cm to about 0.4 m for pivots of 0.2-0.5 m and
+                  pans of 15-50 degrees) and the clip has a little parallax; at the ends of the pan it also
+                  stands pivot_m * (1 - cos(rotation_deg / 2)) further back. The centre gets no hand shake
+                  (jitter shakes only the angles, as with pivot_m 0). Allowed 0-1 m, and with "rotation" at
+                  most 0.4 m of that backward swing (the camera stands about 0.5-0.8 m from the wall behind it).
     """
 
     n_frames: int = 60
@@ -76,6 +92,7 @@ class SceneConfig:
     room_depth: float | None = None
     back_wall: str = "plaster"
     person_scale: float = 1.0
+    pivot_m: float = 0.0
 
     def __post_init__(self):
         if self.camera_motion not in CAMERA_MOTIONS:
@@ -110,6 +127,13 @@ class SceneConfig:
             raise ValueError(f"back_wall must be one of {BACK_WALLS}, got {self.back_wall!r}")
         if not 0.3 <= self.person_scale <= 1.5:
             raise ValueError(f"person_scale must be within 0.3-1.5, got {self.person_scale}")
+        if not PIVOT_RANGE[0] <= self.pivot_m <= PIVOT_RANGE[1]:
+            raise ValueError(f"pivot_m must be within {PIVOT_RANGE[0]:g}-{PIVOT_RANGE[1]:g} m, got {self.pivot_m}")
+        if self.camera_motion == "rotation" and self.pivot_m > 0:
+            back = self.pivot_m * (1 - math.cos(math.radians(min(abs(self.rotation_deg), 360.0)) / 2))
+            if back > 0.4:
+                raise ValueError(f"pivot_m {self.pivot_m:g} m with rotation_deg {self.rotation_deg:g} would swing the "
+                                 f"camera {back:.2f} m backwards (at most 0.4 m: it would leave the room)")
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -201,8 +201,10 @@ def _fill_wall(b: _Builder, a_lo: float, a_hi: float, max_depth: float, along_x:
 
 def _camera_path(cfg: SceneConfig, rng: np.random.Generator) -> np.ndarray:
     """(N, 4, 4) world_to_cam of the clip's camera. "rotation" and "static" keep one centre in every frame
-    (jitter then only shakes the angles); "handheld" with camera_travel 0 stands still apart from the hand
-    shake (a few mm of the centre, a fraction of a degree of the angles) and keeps looking at one point."""
+    (jitter then only shakes the angles), except "rotation" with pivot_m > 0, whose centre swings round a
+    vertical axis pivot_m behind it as it pans (no extra random draws: the same stream as pivot_m 0);
+    "handheld" with camera_travel 0 stands still apart from the hand shake (a few mm of the centre, a
+    fraction of a degree of the angles) and keeps looking at one point."""
     n = cfg.n_frames
     s = np.linspace(0.0, 1.0, n) if n > 1 else np.zeros(1)
     t = np.arange(n) / cfg.fps
@@ -239,12 +241,18 @@ def _camera_path(cfg: SceneConfig, rng: np.random.Generator) -> np.ndarray:
     angles = np.radians(wobble(0.35 * jit, 3))  # pitch, yaw, roll jitter in the camera frame
     poses = np.zeros((n, 4, 4))
     look_fixed = target - c0
+    pivoting = cfg.camera_motion == "rotation" and cfg.pivot_m > 0
+    if pivoting:  # the vertical pan axis stands pivot_m behind the mid-clip centre c0 (horizontally)
+        arm = cfg.pivot_m * np.array([look_fixed[0], 0.0, look_fixed[2]]) / np.linalg.norm(look_fixed[[0, 2]])
+        axis_point = c0 - arm
     for i in range(n):
         c = centres[i]
         f = target - c if cfg.camera_motion in ("handheld", "forward", "static") else look_fixed.copy()
         if cfg.camera_motion == "rotation":
             pan = np.radians(cfg.rotation_deg) * (prog[i] - 0.5) * sign
             f = mesh.yaw_matrix(pan) @ look_fixed
+            if pivoting:  # the arm turns with the view, so the axis stays pivot_m behind the centre
+                c = axis_point + mesh.yaw_matrix(pan) @ arm
         R = _look_rotation(f)
         R = _small_rotation(angles[i]) @ R
         poses[i, :3, :3] = R
