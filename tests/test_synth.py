@@ -575,3 +575,41 @@ def test_pivot_pan_swings_the_centre_round_an_axis_behind_it(jitter, deg):
     # at mid-pan the centre is where the pure pan keeps it
     assert np.min(np.linalg.norm(c - _centres(pure)[0], axis=1)) < pivot * np.radians(abs(deg)) / 7
 
+
+def test_camera_family_pivot_pans():
+    import re
+
+    from mcfx.synth import camera_family
+    from mcfx.synth.family import KINDS, pivot_travel
+
+    assert "pivot" in KINDS
+    base = camera_family()
+    fam = camera_family(pivot_pans=6)
+    assert len(fam) == 42 and fam == camera_family(pivot_pans=6)
+    # the first 36 are untouched (a running benchmark depends on their names and configs)
+    assert [m.name for m in fam[:36]] == [m.name for m in base] and fam[:36] == base
+    assert [m.config for m in fam[:36]] == [m.config for m in base]
+    assert camera_family(pivot_pans=0) == base and "pivot" not in {m.kind for m in base}
+    assert camera_family(12, base_seed=5, pivot_pans=3)[:12] == camera_family(12, base_seed=5)
+    piv = fam[36:]
+    assert all(m.kind == "pivot" for m in piv) and len({m.name for m in fam}) == 42
+    assert [m.split for m in piv] == ["tune", "report"] * 3
+    pivots = [m.config.pivot_m for m in piv]
+    assert pivots == sorted(pivots)
+    edges = np.linspace(0.15, 0.5, 7)
+    assert all(edges[k] - 0.005 <= p <= edges[k + 1] + 0.005 for k, p in enumerate(pivots))  # spread evenly
+    for i, m in enumerate(piv, start=36):
+        cfg = m.config
+        assert SceneConfig(**cfg.to_dict()) == cfg and cfg.seed == 1000 + i
+        assert (cfg.camera_motion, cfg.camera_travel) == ("rotation", 0.0) and 15 <= cfg.rotation_deg <= 40
+        assert (cfg.n_frames, cfg.width, cfg.height, cfg.fps) == (60, 512, 288, 30.0)
+        assert 5 <= cfg.room_width <= 8 and 5 <= cfg.room_depth <= 11 and 40 <= cfg.fov_deg <= 90
+        assert 1 <= cfg.n_people <= 3 and 0 <= cfg.static_people <= 1 and 0.6 <= cfg.person_scale <= 1.15
+        assert cfg.jitter in (0.0, 1.0) and 0 <= cfg.noise <= 3 and cfg.back_wall in ("plaster", "mural")
+        assert m.travel_m == pytest.approx(2 * cfg.pivot_m * np.sin(np.radians(cfg.rotation_deg) / 2), rel=1e-12)
+        assert m.travel_m == pivot_travel(cfg.pivot_m, cfg.rotation_deg) and 0.03 < m.travel_m < 0.4
+        assert re.fullmatch(rf"fam{i}-pivot-{cfg.pivot_m:.2f}m-{cfg.rotation_deg:g}deg-{cfg.back_wall}-"
+                            rf"{cfg.room_width:g}x{cfg.room_depth:g}m", m.name)
+    for bad in (-1, 1.5):
+        with pytest.raises(ValueError):
+            camera_family(pivot_pans=bad)

@@ -4,7 +4,9 @@ camera_family() draws rooms of many sizes (5-8 m wide, 5-11 m deep), fields of v
 or mural back walls, adults or children, with and without hand shake and sensor noise, and cameras that only
 rotate, stand still, or translate by 0-1.5 m (several in-between travels of 0.05-0.4 m). Members alternate
 between a "tune" half (to pick thresholds on) and a "report" half (to report them on), each kind of camera
-in both halves. pan_and_dolly() gives one room filmed twice: a pure pan and a hand-held dolly.
+in both halves. camera_family(pivot_pans=n) appends n "pivot" pans: the phone panned by turning one's body,
+so the centre swings round a vertical axis 0.15-0.5 m behind it (a few cm to ~0.35 m of travel), leaving the
+other members as they are. pan_and_dolly() gives one room filmed twice: a pure pan and a hand-held dolly.
 
     from mcfx.synth import camera_family, generate_clip
     for member in camera_family():
@@ -15,11 +17,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+import math
+
 import numpy as np
 
 from mcfx.synth.config import SceneConfig
 
-KINDS = ("rotation", "static", "translating")
+KINDS = ("rotation", "static", "translating", "pivot")
 SPLITS = ("tune", "report")
 
 
@@ -28,9 +32,12 @@ class FamilyMember:
     """One clip of the family.
 
     kind: "rotation" (camera_motion "rotation": the centre never moves, the view pans by rotation_deg),
-    "static" (one fixed pose) or "translating" (camera_motion "handheld" or "lateral": the centre travels
-    travel_m metres, plus a few millimetres of hand shake when jitter > 0; travel_m 0.0 is shake only).
-    travel_m: the config's camera_travel for translating members, 0.0 for the others.
+    "static" (one fixed pose), "translating" (camera_motion "handheld" or "lateral": the centre travels
+    travel_m metres, plus a few millimetres of hand shake when jitter > 0; travel_m 0.0 is shake only) or
+    "pivot" (camera_motion "rotation" with pivot_m > 0: the view pans by rotation_deg as for "rotation", the
+    centre swings on a circle of radius pivot_m round a vertical axis behind it; only with pivot_pans > 0).
+    travel_m: the config's camera_travel for translating members; for pivot members the chord the centre
+    travels from the first frame to the last, 2 * pivot_m * sin(|rotation_deg| / 2); 0.0 for the others.
     """
 
     name: str
@@ -59,8 +66,25 @@ def _travels(n: int, rng: np.random.Generator) -> list[float]:
     return [0.0] * n_zero + mid + big
 
 
-def camera_family(count: int = 36, base_seed: int = 1000) -> list[FamilyMember]:
-    """``count`` (>= 8) clip configs of 60 frames, 512x288 at 30 fps; the same list for the same arguments.
+def _scene_draws(rng: np.random.Generator) -> dict:
+    """A member's room, lens, back wall, people and noise (the same draws, in the same order, for every kind)."""
+    return dict(
+        room_width=round(float(rng.uniform(5.0, 8.0)), 2), room_depth=round(float(rng.uniform(5.0, 11.0)), 2),
+        fov_deg=round(float(rng.uniform(40.0, 90.0)), 1),
+        back_wall="mural" if rng.uniform() < 1 / 3 else "plaster",
+        n_people=int(rng.integers(1, 4)), static_people=int(rng.integers(0, 2)),
+        person_scale=round(float(rng.uniform(0.6, 1.15)), 2),
+        noise=round(float(rng.uniform(0.0, 3.0)), 1))
+
+
+def pivot_travel(pivot_m: float, rotation_deg: float) -> float:
+    """Metres the centre of a "rotation" clip with this pivot travels from the first frame to the last (chord)."""
+    return 2.0 * pivot_m * math.sin(math.radians(abs(rotation_deg)) / 2)
+
+
+def camera_family(count: int = 36, base_seed: int = 1000, *, pivot_pans: int = 0) -> list[FamilyMember]:
+    """``count`` (>= 8) clip configs of 60 frames, 512x288 at 30 fps, then ``pivot_pans`` "pivot" members;
+    the same list for the same arguments.
 
     About 1/6 pure rotations (rotation_deg 10-40), 1/12 static cameras and the rest hand-held or lateral
     travel (camera_travel 0.0-1.5 m: one 0.0, about a fifth 0.05-0.4 m, the rest 0.5-1.5 m). Per member:
@@ -68,9 +92,18 @@ def camera_family(count: int = 36, base_seed: int = 1000) -> list[FamilyMember]:
     frozen people, person_scale 0.6-1.15, hand shake on (jitter 1) or (about 1/3) off, noise 0-3 levels.
     Splits alternate within each kind (translating members in order of travel), so "tune" and "report"
     each hold about half of every kind and of the travel range. Member seeds are base_seed + index.
+
+    pivot_pans > 0 appends that many members of kind "pivot" (indices count..count + pivot_pans - 1): pans
+    of rotation_deg 15-40 about a vertical axis pivot_m behind the camera, pivot_m spread evenly over
+    0.15-0.5 m (one draw in each of pivot_pans equal bins), listed in order of pivot_m with splits
+    alternating (the first in the split after the last kind above), rooms, lenses, walls, people, shake and
+    noise drawn as for the other members. They come from random streams of their own, so the first
+    ``count`` members are the same whatever pivot_pans is.
     """
     if count < 8:
         raise ValueError("camera_family needs count >= 8 (two of each kind in each split)")
+    if int(pivot_pans) != pivot_pans or pivot_pans < 0:
+        raise ValueError(f"pivot_pans must be a whole number >= 0, got {pivot_pans!r}")
     rng = np.random.default_rng([base_seed, 77])
     kinds = _kinds(count)
     kinds = [kinds[i] for i in rng.permutation(count)]
@@ -81,14 +114,7 @@ def camera_family(count: int = 36, base_seed: int = 1000) -> list[FamilyMember]:
     for i, kind in enumerate(kinds):
         travel = next(travel_iter) if kind == "translating" else 0.0
         jitter = 0.0 if rng.uniform() < 1 / 3 else 1.0
-        d = dict(
-            n_frames=60, width=512, height=288, fps=30.0, seed=base_seed + i,
-            room_width=round(float(rng.uniform(5.0, 8.0)), 2), room_depth=round(float(rng.uniform(5.0, 11.0)), 2),
-            fov_deg=round(float(rng.uniform(40.0, 90.0)), 1),
-            back_wall="mural" if rng.uniform() < 1 / 3 else "plaster",
-            n_people=int(rng.integers(1, 4)), static_people=int(rng.integers(0, 2)),
-            person_scale=round(float(rng.uniform(0.6, 1.15)), 2),
-            noise=round(float(rng.uniform(0.0, 3.0)), 1))
+        d = dict(n_frames=60, width=512, height=288, fps=30.0, seed=base_seed + i, **_scene_draws(rng))
         motion_draw = rng.uniform()
         rotation_deg = round(float(rng.uniform(10.0, 40.0)), 1)
         if kind == "rotation":
@@ -119,6 +145,30 @@ def camera_family(count: int = 36, base_seed: int = 1000) -> list[FamilyMember]:
             motion = "static"
         name = f"fam{i:02d}-{motion}-{cfg.back_wall}-{cfg.room_width:g}x{cfg.room_depth:g}m"
         members.append(FamilyMember(name=name, config=cfg, split=split[i], kind=kind, travel_m=travel_m))
+    members.extend(_pivot_members(pivot_pans, count, base_seed, start))
+    return members
+
+
+def _pivot_members(n: int, first: int, base_seed: int, start: int) -> list[FamilyMember]:
+    """The n "pivot" members, indices first..first + n - 1; ``start`` picks the first one's split."""
+    if n == 0:
+        return []
+    pivot_rng = np.random.default_rng([base_seed, 78])  # pivots and pan angles
+    room_rng = np.random.default_rng([base_seed, 79])  # rooms, people, shake, noise
+    edges = np.linspace(0.15, 0.5, n + 1)
+    pivots = [round(float(pivot_rng.uniform(lo, hi)), 2) for lo, hi in zip(edges[:-1], edges[1:])]
+    members = []
+    for j, pivot in enumerate(pivots):
+        i = first + j
+        rotation_deg = round(float(pivot_rng.uniform(15.0, 40.0)), 1)
+        jitter = 0.0 if room_rng.uniform() < 1 / 3 else 1.0
+        cfg = SceneConfig(n_frames=60, width=512, height=288, fps=30.0, seed=base_seed + i, **_scene_draws(room_rng),
+                          camera_motion="rotation", camera_travel=0.0, rotation_deg=rotation_deg, jitter=jitter,
+                          pivot_m=pivot)
+        name = (f"fam{i:02d}-pivot-{pivot:.2f}m-{rotation_deg:g}deg-{cfg.back_wall}-"
+                f"{cfg.room_width:g}x{cfg.room_depth:g}m")
+        members.append(FamilyMember(name=name, config=cfg, split=SPLITS[(j + start) % 2], kind="pivot",
+                                    travel_m=pivot_travel(pivot, rotation_deg)))
     return members
 
 
