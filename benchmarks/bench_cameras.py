@@ -134,7 +134,7 @@ def _fmt(x, spec=".2f") -> str:
     return "–" if x is None or (isinstance(x, float) and not np.isfinite(x)) else format(x, spec)
 
 
-def family_part(size: int) -> None:
+def family_part(size: int, pivot_pans: int, kinds: set[str] | None, append: bool) -> None:
     import json
 
     from conftest import cached_clip
@@ -142,8 +142,16 @@ def family_part(size: int) -> None:
 
     OUT.mkdir(exist_ok=True)
     rows = []
-    with open(OUT / "cameras_family.jsonl", "w") as log_file:
-        for m in camera_family(size):
+    path = OUT / "cameras_family.jsonl"
+    if append and path.exists():  # earlier rows (other kinds), so that the table covers the whole family
+        rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+        rows = [r for r in rows if kinds is None or r["kind"] not in kinds]
+    with open(path, "w") as log_file:
+        for r in rows:
+            log_file.write(json.dumps(r, default=float) + "\n")
+        for m in camera_family(size, pivot_pans=pivot_pans):
+            if kinds is not None and m.kind not in kinds:
+                continue
             clip = cached_clip(m.config)
             row = {"name": m.name, "split": m.split, "kind": m.kind, "travel_m": m.travel_m,
                    **_solve_row(clip.frames, clip.person_ids > 0, clip.fps,
@@ -166,18 +174,25 @@ def family_part(size: int) -> None:
         focal = f"{_fmt(r.get('focal'), '.0f')} / {r['gt_focal']:.0f}"
         print(f"| {r['name']} | {r['split']} | {r['kind']} | {r['travel_m']:.2f} | {_fmt(ratio, '.1f')} | "
               f"{_fmt(r.get('tri'), '.1f')} | {verdict} | {focal} | {err} | {r['seconds']:.0f} |")
-    print("\n| split | group | clips | delivered | refused | centre error of delivered: median / worst (% path) |")
-    print("|---|---|---|---|---|---|")
+    print("\n| split | group | clips | delivered | refused | centre error of delivered: median / worst (% path) "
+          "| focal error of delivered: median / worst (%) |")
+    print("|---|---|---|---|---|---|---|")
     for split in ("tune", "report"):
         groups = {"travel >= 0.5 m": lambda r: r["kind"] == "translating" and r["travel_m"] >= 0.5,
                   "travel < 0.5 m": lambda r: r["kind"] == "translating" and r["travel_m"] < 0.5,
-                  "rotation / static": lambda r: r["kind"] != "translating"}
+                  "rotation / static": lambda r: r["kind"] in ("rotation", "static"),
+                  "pivot pans (body turns)": lambda r: r["kind"] == "pivot"}
         for group, keep in groups.items():
             sel = [r for r in rows if r["split"] == split and keep(r)]
             delivered = [r for r in sel if r["verdict"] != "refused"]
             errs = [r["centre_error_mean"] for r in delivered]
-            print(f"| {split} | {group} | {len(sel)} | {len(delivered)} | {len(sel) - len(delivered)} | "
-                  + (f"{np.median(errs):.2f} / {np.max(errs):.2f}" if errs else "–") + " |")
+            ferrs = [abs(r["focal"] / r["gt_focal"] - 1) * 100 for r in delivered]
+            grades = ", ".join(f"{sum(r['verdict'] == v for r in delivered)} {v}" for v in C.VERDICTS
+                               if any(r["verdict"] == v for r in delivered))
+            print(f"| {split} | {group} | {len(sel)} | {len(delivered)}" + (f" ({grades})" if grades else "")
+                  + f" | {len(sel) - len(delivered)} | "
+                  + (f"{np.median(errs):.2f} / {np.max(errs):.2f} | {np.median(ferrs):.1f} / {np.max(ferrs):.1f}"
+                     if errs else "– | –") + " |")
 
 
 def _load_real(name: str):
@@ -226,6 +241,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--part", default="speed,family,real", help="comma-separated: speed, family, real")
     ap.add_argument("--family-size", type=int, default=36)
+    ap.add_argument("--pivot-pans", type=int, default=6, help="pans about an axis behind the camera (body turns)")
+    ap.add_argument("--kinds", default=None, help="only these family kinds (comma-separated), keeping the "
+                    "other rows of an earlier run in the table")
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--width", type=int, default=512)
     ap.add_argument("--height", type=int, default=288)
@@ -233,7 +251,8 @@ def main() -> None:
     parts = set(args.part.split(","))
     C._quiet_colmap()
     if "family" in parts:
-        family_part(args.family_size)
+        kinds = set(args.kinds.split(",")) if args.kinds else None
+        family_part(args.family_size, args.pivot_pans, kinds, append=kinds is not None)
     if "real" in parts:
         real_part()
     if "speed" in parts:

@@ -20,6 +20,7 @@ frames that did not register — never a silently wrong solve.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -43,7 +44,12 @@ log = logging.getLogger(__name__)
 
 INVALID_ID = np.iinfo(np.uint64).max  # pycolmap's INVALID_POINT3D_ID
 FOCAL_PROFILE_FACTORS = (0.7, 1.4)  # focal held at these multiples of the refit one ...
-FOCAL_PROFILE_MARGIN = 1.1          # ... must fit this much worse for the focal to count as determined
+FOCAL_PROFILE_MARGIN = 1.03         # ... must fit this much worse for the focal to count as determined
+FOCAL_FLAT_PROFILE = 1.015          # below this the footage says nothing about the focal: held at the prior
+PRIOR_FOV_DEG = 60.0                # the paper's prior for a lens nothing else pins (horizontal field of view)
+# Chosen on the generated family (docs/cameras.md): refits whose profile rose >= 2.7 % were within 9 % of the
+# true focal (most within 3 %); profiles flatter than 0.6 % (pure sideways travel without rotation) had drifted
+# 22-62 % away, where the 60 deg prior was 22-31 % off.
 MIN_ROTATION_MATCHES = 30          # matches a wide-gap pair needs to count in the rotation test
 SOLVER_VERSION = 8  # bump when the solve changes its results (invalidates cached cameras)
 CAMERAS_JSON, SPARSE_NPZ = "cameras.json", "sparse.npz"
@@ -116,7 +122,7 @@ class SolveOptions:
     static_displacement_px: float = 1.5   # median motion of verified matches across wide gaps
     rotation_ratio: float = 3.0           # rotation-only residual / epipolar noise below this = the camera only
                                           # rotates (ParallaxCheck.rotation_ratio; chosen on the generated family)
-    low_parallax_ratio: float = 6.0       # ... below this (and above rotation_ratio): verdict "low parallax"
+    low_parallax_ratio: float = 5.0       # ... below this (and above rotation_ratio): verdict "low parallax"
     focal_px: float | None = None         # a known focal length (working-resolution px): held fixed, not solved
     mask_dilate_px: int = 4               # grow person masks so features on their outline are dropped
     abs_pose_max_error_px: float = 4.0
@@ -167,6 +173,13 @@ class AttemptReport:
     @property
     def passed(self) -> bool:
         return not self.failed
+
+    @property
+    def focal_profile_rise(self) -> float:
+        """How much worse (ratio) the better of the two held-focal fits is than the refit; NaN when not measured."""
+        if not np.isfinite(self.model_error_px) or all(np.isnan(e) for e in self.focal_profile_px):
+            return float("nan")
+        return min(e if np.isfinite(e) else np.inf for e in self.focal_profile_px) / max(self.model_error_px, 1e-12)
 
     @property
     def focal_determined(self) -> bool | None:
@@ -1033,7 +1046,22 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
         a, b, frel, prel = accepted or min(consistent, key=lambda c: (c[2], c[3]))
         best = max((a, b), key=lambda r: (r.report.n_registered, -r.report.mean_reprojection_error_px))
         other = b if best is a else a
-        verdict, warnings = _grade(best.report, other.report, frel, parallax, options)
+        prior = None
+        if options.focal_px is None and best.report.focal_profile_rise < FOCAL_FLAT_PROFILE:
+            # The footage says nothing about the focal: where the refit stopped is arbitrary (generated pure
+            # sideways travel: 22-62 % off). Map once more at the paper's prior, keep it if the path agrees.
+            prior_focal = w / 2.0 / math.tan(math.radians(PRIOR_FOV_DEG) / 2.0)
+            attempt = tried[results.index(best)]
+            with progress.stage("cameras: focal prior", total=1) as tick:
+                held = _run_attempt(scratch, dataclasses.replace(attempt, name=f"{attempt.name}-prior"), motion,
+                                    dataclasses.replace(options, focal_px=prior_focal))
+                tick.advance()
+            results.append(held)
+            if held.report.passed and _path_agreement(best, held) <= options.path_agreement:
+                prior, solved_report, best = prior_focal, best.report, held
+        verdict, warnings = _grade(best.report, other.report, frel, parallax, options,
+                                   prior_of=solved_report if prior is not None else None)
+        reports = tuple(r.report for r in results)
         diag = SolveDiagnostics(
             verdict=verdict, focal=best.report.focal, k1=best.report.k1,
             mean_reprojection_error_px=best.report.mean_reprojection_error_px,
@@ -1041,7 +1069,8 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
             chosen_attempt=best.report.name,
             agreement={"with": other.report.name, "focal_rel": frel, "path_rel": prel},
             seconds=time.perf_counter() - t0, focal_determined=best.report.focal_determined,
-            warnings=warnings, focal_source="given" if options.focal_px is not None else "solved")
+            warnings=warnings,
+            focal_source="given" if options.focal_px is not None else "prior" if prior is not None else "solved")
         progress.message(f"cameras: {verdict} solve ({best.report.name}, agrees with {other.report.name}: "
                          f"focal {frel:.1%}, path {prel:.2%}); {best.report.n_registered}/{n} frames registered")
         for warning in warnings:
@@ -1082,10 +1111,19 @@ def _refuse_without_parallax(parallax: ParallaxCheck, options: SolveOptions) -> 
 
 
 def _grade(best: AttemptReport, other: AttemptReport, focal_rel: float, parallax: ParallaxCheck,
-           options: SolveOptions) -> tuple[str, tuple[str, ...]]:
-    """Verdict (the worst grade that applies) and one warning per reason, for an accepted pair of attempts."""
+           options: SolveOptions, prior_of: AttemptReport | None = None) -> tuple[str, tuple[str, ...]]:
+    """Verdict (the worst grade that applies) and one warning per reason, for an accepted pair of attempts.
+    prior_of: the solved attempt whose flat focal profile sent the delivered one (`best`) to the prior focal."""
     warnings, grades = [], ["trusted"]
-    if focal_rel > options.focal_agreement:
+    if prior_of is not None:
+        grades.append("focal uncertain")
+        lo, hi = prior_of.focal_profile_px
+        warnings.append(
+            f"the footage says nothing about the focal length (reprojection error {prior_of.model_error_px:.3f} px "
+            f"at {prior_of.focal:.0f} px, {lo:.3f} / {hi:.3f} px with the focal held {FOCAL_PROFILE_FACTORS[0]:g}x / "
+            f"{FOCAL_PROFILE_FACTORS[1]:g}x), so it is held at the {PRIOR_FOV_DEG:g} deg prior ({best.focal:.0f} px): "
+            "depth relief scales with it; pass --focal PX or --fov DEG if you know the lens")
+    elif focal_rel > options.focal_agreement:
         grades.append("focal uncertain")
         warnings.append(f"attempts from different starting focals agree on the camera path but not on the focal "
                         f"length ({best.focal:.0f} vs {other.focal:.0f} px, {focal_rel:.1%} apart): depth relief "
