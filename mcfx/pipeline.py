@@ -405,6 +405,8 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
                 verdict, camera_warnings = solve.diagnostics.verdict, list(solve.diagnostics.warnings)
         except NoParallaxError as err:
             if options.weights is None and checkpoints.find_installed(3) is None:
+                if "inc_3" in err.hint:
+                    raise
                 raise NoParallaxError(err.problem, (err.hint + "; " if err.hint else "") +
                                       "or install the single-view checkpoint to get depth anyway: "
                                       "mcfx weights install best_depth_Ours_Bilinear_inc_3_net_G.pth") from None
