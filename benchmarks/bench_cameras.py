@@ -241,6 +241,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--part", default="speed,family,real", help="comma-separated: speed, family, real")
     ap.add_argument("--family-size", type=int, default=36)
+    ap.add_argument("--baseline-rev", default="963f154", help="git revision of the solver to compare the demo "
+                    "clip's camera stage with (default: the last one before the rotation test)")
     ap.add_argument("--pivot-pans", type=int, default=6, help="pans about an axis behind the camera (body turns)")
     ap.add_argument("--kinds", default=None, help="only these family kinds (comma-separated), keeping the "
                     "other rows of an earlier run in the table")
@@ -259,8 +261,58 @@ def main() -> None:
         speed_part(args)
 
 
+def _solver_at(rev: str):
+    """mcfx/cameras.py as it was at git revision `rev`, imported as a separate module (None without git)."""
+    import importlib.util
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    try:
+        src = subprocess.run(["git", "show", f"{rev}:mcfx/cameras.py"], cwd=root, check=True, capture_output=True,
+                             text=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    path = Path(tempfile.mkdtemp(prefix="bench_solver_")) / f"cameras_{rev}.py"
+    path.write_text(src)
+    spec = importlib.util.spec_from_file_location(f"cameras_{rev}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def demo_camera_stage(rev: str, repeats: int = 2) -> None:
+    """The camera stage on the README demo clip (examples/make_demo.py's config, person masks from ground
+    truth): this solver vs the one at `rev`, runs interleaved so both see the same machine load."""
+    from conftest import cached_clip
+
+    cfg = SceneConfig(n_frames=60, width=512, height=288, seed=0, n_people=2, static_people=1,
+                      camera_motion="handheld", camera_travel=1.5, shadows=True, noise=1.0)
+    clip = cached_clip(cfg)
+    old = _solver_at(rev)
+    solvers = [("this solver", C)] + ([(f"solver at {rev}", old)] if old is not None else [])
+    times: dict[str, list[float]] = {name: [] for name, _ in solvers}
+    errors: dict[str, float] = {}
+    for _ in range(repeats):
+        for name, module in solvers:
+            module._quiet_colmap()
+            t0 = time.perf_counter()
+            solve = module.solve_cameras(clip.frames, clip.person_ids > 0, fps=clip.fps)
+            times[name].append(time.perf_counter() - t0)
+            errors[name] = centre_error(np.array([c.center for c in solve.cameras]),
+                                        np.array([c.center for c in clip.cameras]))[0]
+    base = np.median(times[solvers[-1][0]])
+    print("\n### Camera stage on the demo clip (60 frames 512x288, interleaved runs)\n")
+    print("| solver | seconds (median of runs) | ratio | centre error mean (% path) |")
+    print("|---|---|---|---|")
+    for name, _ in solvers:
+        print(f"| {name} | {np.median(times[name]):.1f} ({', '.join(f'{t:.1f}' for t in times[name])}) | "
+              f"{np.median(times[name]) / base:.2f} | {errors[name]:.2f} |")
+
+
 def speed_part(args) -> None:
     from conftest import cached_clip
+
+    demo_camera_stage(args.baseline_rev)
 
     cfg = SceneConfig(n_frames=args.frames, width=args.width, height=args.height, seed=0, n_people=2, static_people=0)
     clip = cached_clip(cfg)

@@ -118,7 +118,8 @@ class SolveOptions:
     min_points_per_frame: int = 10        # 2-D/3-D inliers for a frame to count as registered
     focal_agreement: float = 0.10         # two attempts must agree on focal within this fraction
     path_agreement: float = 0.03          # ... and on camera centres within this fraction of the path
-    focal_uncertain_spread: float = 0.30  # paths agree, focals differ by up to this: verdict "focal uncertain"
+    focal_uncertain_spread: float = 0.30  # paths agree, focals differ by up to this: verdict "focal uncertain";
+                                          # beyond it the focal is re-mapped at the 60 deg prior
     static_displacement_px: float = 1.5   # median motion of verified matches across wide gaps
     rotation_ratio: float = 3.0           # rotation-only residual / epipolar noise below this = the camera only
                                           # rotates (ParallaxCheck.rotation_ratio; chosen on the generated family)
@@ -1033,7 +1034,7 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
                     frel = abs(res.report.focal - other.report.focal) / max(res.report.focal, other.report.focal)
                     prel = _path_agreement(other, res)
                     comparisons.append((other.report.name, res.report.name, frel, prel))
-                    if prel <= options.path_agreement and frel <= options.focal_uncertain_spread:
+                    if prel <= options.path_agreement:
                         consistent.append((other, res, frel, prel))
                     if frel <= options.focal_agreement and prel <= options.path_agreement:
                         accepted = (other, res, frel, prel)
@@ -1047,9 +1048,11 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
         best = max((a, b), key=lambda r: (r.report.n_registered, -r.report.mean_reprojection_error_px))
         other = b if best is a else a
         prior = None
-        if options.focal_px is None and best.report.focal_profile_rise < FOCAL_FLAT_PROFILE:
-            # The footage says nothing about the focal: where the refit stopped is arbitrary (generated pure
-            # sideways travel: 22-62 % off). Map once more at the paper's prior, keep it if the path agrees.
+        if options.focal_px is None and (best.report.focal_profile_rise < FOCAL_FLAT_PROFILE
+                                         or frel > options.focal_uncertain_spread):
+            # The footage says nothing about the focal (a flat profile, or solves that agree on the path with
+            # focals far apart): where a refit stopped is arbitrary (generated pure sideways travel: 22-62 %
+            # off). Map once more at the paper's prior, keep it if the path agrees.
             prior_focal = w / 2.0 / math.tan(math.radians(PRIOR_FOV_DEG) / 2.0)
             attempt = tried[results.index(best)]
             with progress.stage("cameras: focal prior", total=1) as tick:
@@ -1059,6 +1062,8 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
             results.append(held)
             if held.report.passed and _path_agreement(best, held) <= options.path_agreement:
                 prior, solved_report, best = prior_focal, best.report, held
+            elif frel > options.focal_uncertain_spread:
+                raise _failure(results, parallax, options, n, comparisons)
         verdict, warnings = _grade(best.report, other.report, frel, parallax, options,
                                    prior_of=solved_report if prior is not None else None)
         reports = tuple(r.report for r in results)
@@ -1119,11 +1124,13 @@ def _grade(best: AttemptReport, other: AttemptReport, focal_rel: float, parallax
     if prior_of is not None:
         grades.append("focal uncertain")
         lo, hi = prior_of.focal_profile_px
-        warnings.append(
-            f"the footage says nothing about the focal length (reprojection error {prior_of.model_error_px:.3f} px "
-            f"at {prior_of.focal:.0f} px, {lo:.3f} / {hi:.3f} px with the focal held {FOCAL_PROFILE_FACTORS[0]:g}x / "
-            f"{FOCAL_PROFILE_FACTORS[1]:g}x), so it is held at the {PRIOR_FOV_DEG:g} deg prior ({best.focal:.0f} px): "
-            "depth relief scales with it; pass --focal PX or --fov DEG if you know the lens")
+        why = (f"attempts agree on the camera path but their focals are {focal_rel:.0%} apart "
+               f"({prior_of.focal:.0f} vs {other.focal:.0f} px)" if focal_rel > options.focal_uncertain_spread else
+               f"the fit is as good with the focal held {FOCAL_PROFILE_FACTORS[0]:g}x / {FOCAL_PROFILE_FACTORS[1]:g}x "
+               f"({lo:.3f} / {hi:.3f} px vs {prior_of.model_error_px:.3f} px at {prior_of.focal:.0f} px)")
+        warnings.append(f"the footage says nothing about the focal length ({why}), so it is held at the "
+                        f"{PRIOR_FOV_DEG:g} deg prior ({best.focal:.0f} px): depth relief scales with it; pass "
+                        "--focal PX or --fov DEG if you know the lens")
     elif focal_rel > options.focal_agreement:
         grades.append("focal uncertain")
         warnings.append(f"attempts from different starting focals agree on the camera path but not on the focal "

@@ -282,6 +282,10 @@ def test_grades_name_every_reason():
     weak = dataclasses.replace(good, rotation_ratio=4.0)
     verdict, warnings = _grade(dataclasses.replace(rep, median_tri_angle_deg=2.0), rep, 0.16, weak, opts)
     assert verdict == "low parallax" and len(warnings) == 2  # the worse grade wins, both reasons are said
+    flat = dataclasses.replace(rep, focal=237.0, model_error_px=0.193, focal_profile_px=(0.193, 0.192))
+    assert flat.focal_profile_rise < 1.015  # generated sideways travel without rotation: 62 % off when refit
+    verdict, warnings = _grade(dataclasses.replace(rep, focal=443.0), flat, 0.002, good, opts, prior_of=flat)
+    assert verdict == "focal uncertain" and "held at the 60 deg prior (443 px)" in warnings[0]
 
 
 @pytest.mark.slow
