@@ -118,6 +118,11 @@ class SolveOptions:
     min_points_per_frame: int = 10        # 2-D/3-D inliers for a frame to count as registered
     focal_agreement: float = 0.10         # two attempts must agree on focal within this fraction
     path_agreement: float = 0.03          # ... and on camera centres within this fraction of the path
+    weak_parallax_path_agreement: float = 0.01  # ... within this when the rotation ratio is below
+    strong_parallax_ratio: float = 10.0         # ... this: on the generated family, solves of pans that turn
+                                          # about the body (ratio 4-8) agreeing within 1-1.5 % were 0.7-2.4 % off
+                                          # and pure rotations agreed within 1.5-2.9 %; with ratio >= 10 every
+                                          # agreeing solve was within 0.5 % (hike: ratio 12, paths 1.7 % apart)
     focal_uncertain_spread: float = 0.30  # paths agree, focals differ by up to this: verdict "focal uncertain";
                                           # beyond it the focal is re-mapped at the 60 deg prior
     static_displacement_px: float = 1.5   # median motion of verified matches across wide gaps
@@ -1012,6 +1017,7 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
             tick.advance()
         motion = np.array([_median_motion(scratch, oc0, i, i + 1) for i in range(n - 1)])
 
+        path_allowed = _path_allowed(parallax, options)
         results: list[_Result] = []
         comparisons: list[tuple[str, str, float, float]] = []
         accepted: tuple[_Result, _Result, float, float] | None = None
@@ -1034,9 +1040,9 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
                     frel = abs(res.report.focal - other.report.focal) / max(res.report.focal, other.report.focal)
                     prel = _path_agreement(other, res)
                     comparisons.append((other.report.name, res.report.name, frel, prel))
-                    if prel <= options.path_agreement:
+                    if prel <= path_allowed:
                         consistent.append((other, res, frel, prel))
-                    if frel <= options.focal_agreement and prel <= options.path_agreement:
+                    if frel <= options.focal_agreement and prel <= path_allowed:
                         accepted = (other, res, frel, prel)
                         break
                 if not queue and accepted is None and len(tried) == len(attempts) and options.focal_px is None:
@@ -1060,7 +1066,7 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
                                     dataclasses.replace(options, focal_px=prior_focal))
                 tick.advance()
             results.append(held)
-            if held.report.passed and _path_agreement(best, held) <= options.path_agreement:
+            if held.report.passed and _path_agreement(best, held) <= path_allowed:
                 prior, solved_report, best = prior_focal, best.report, held
             elif frel > options.focal_uncertain_spread:
                 raise _failure(results, parallax, options, n, comparisons)
@@ -1083,6 +1089,12 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
         return _to_solve(best, n, w, h, fps, diag)
     finally:
         shutil.rmtree(root, ignore_errors=True)
+
+
+def _path_allowed(parallax: ParallaxCheck, options: SolveOptions) -> float:
+    """How closely two attempts' camera paths must agree: tighter when the parallax evidence is weak."""
+    return (options.weak_parallax_path_agreement if parallax.rotation_ratio < options.strong_parallax_ratio
+            else options.path_agreement)
 
 
 def _attempts_for(options: SolveOptions) -> tuple[Attempt, ...]:
@@ -1203,6 +1215,7 @@ def _failure(results: list[_Result], parallax: ParallaxCheck, options: SolveOpti
     of too little translation). Otherwise an SfM failure (McfxError) naming the frames that did not
     register. (Static and rotating cameras are refused before any mapping: `_refuse_without_parallax`.)"""
     reports = [r.report for r in results]
+    path_allowed = _path_allowed(parallax, options)
     best = max(results, key=lambda r: (r.report.passed, r.report.n_registered))
     summary = "; ".join(f"{r.name}: {r.n_registered}/{n} frames, {r.n_models} model(s)"
                         + (f", {', '.join(r.failed)}" if r.failed else ", passed") for r in reports)
@@ -1233,9 +1246,13 @@ def _failure(results: list[_Result], parallax: ParallaxCheck, options: SolveOpti
                    "starting focal length, so their agreement is no evidence, and the attempts from other "
                    "starts failed, so the focal length is unconfirmed")
         elif len(passed) >= 2:
-            why = "attempts with different settings disagree (" + ", ".join(
-                f"{a} vs {b}: focal {fr:.1%}, path {pr:.1%}" for a, b, fr, pr in comparisons) + \
-                f"; allowed {options.focal_agreement:.0%} / {options.path_agreement:.0%}), so no single solve can be trusted"
+            weak = ("" if path_allowed >= options.path_agreement else
+                    f" at this weak parallax: a pure rotation leaves {parallax.rotation_ratio:.1f}x the noise, "
+                    f"< {options.strong_parallax_ratio:g}x")
+            why = ("attempts with different settings disagree ("
+                   + ", ".join(f"{a} vs {b}: focal {fr:.1%}, path {pr:.1%}" for a, b, fr, pr in comparisons)
+                   + f"; allowed {options.focal_agreement:.0%} / {path_allowed:.0%} of the path{weak}), so no single "
+                   "solve can be trusted")
         elif passed:
             why = f"only one attempt ({passed[0].name}) passed its checks and no other setting confirmed it"
         else:
