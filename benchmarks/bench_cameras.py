@@ -276,6 +276,7 @@ def _solver_at(rev: str):
     path.write_text(src)
     spec = importlib.util.spec_from_file_location(f"cameras_{rev}", path)
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up while the class is built
     spec.loader.exec_module(module)
     return module
 

@@ -1128,6 +1128,11 @@ def _refuse_without_parallax(parallax: ParallaxCheck, options: SolveOptions) -> 
             hint)
 
 
+def _px(error: float) -> str:
+    """A held-focal fit's error for a message: a re-adjustment can throw points far off (1e152 px seen)."""
+    return f"{error:.3f} px" if np.isfinite(error) and error < 1e3 else "diverged"
+
+
 def _grade(best: AttemptReport, other: AttemptReport, focal_rel: float, parallax: ParallaxCheck,
            options: SolveOptions, prior_of: AttemptReport | None = None) -> tuple[str, tuple[str, ...]]:
     """Verdict (the worst grade that applies) and one warning per reason, for an accepted pair of attempts.
@@ -1139,7 +1144,7 @@ def _grade(best: AttemptReport, other: AttemptReport, focal_rel: float, parallax
         why = (f"attempts agree on the camera path but their focals are {focal_rel:.0%} apart "
                f"({prior_of.focal:.0f} vs {other.focal:.0f} px)" if focal_rel > options.focal_uncertain_spread else
                f"the fit is as good with the focal held {FOCAL_PROFILE_FACTORS[0]:g}x / {FOCAL_PROFILE_FACTORS[1]:g}x "
-               f"({lo:.3f} / {hi:.3f} px vs {prior_of.model_error_px:.3f} px at {prior_of.focal:.0f} px)")
+               f"({_px(lo)} / {_px(hi)} vs {prior_of.model_error_px:.3f} px at {prior_of.focal:.0f} px)")
         warnings.append(f"the footage says nothing about the focal length ({why}), so it is held at the "
                         f"{PRIOR_FOV_DEG:g} deg prior ({best.focal:.0f} px): depth relief scales with it; pass "
                         "--focal PX or --fov DEG if you know the lens")
@@ -1153,7 +1158,7 @@ def _grade(best: AttemptReport, other: AttemptReport, focal_rel: float, parallax
         lo, hi = best.focal_profile_px
         warnings.append(
             f"the footage does not pin the focal length (reprojection error {best.model_error_px:.3f} px at "
-            f"{best.focal:.0f} px, {lo:.3f} / {hi:.3f} px with the focal held {FOCAL_PROFILE_FACTORS[0]:g}x / "
+            f"{best.focal:.0f} px, {_px(lo)} / {_px(hi)} with the focal held {FOCAL_PROFILE_FACTORS[0]:g}x / "
             f"{FOCAL_PROFILE_FACTORS[1]:g}x): poses are consistent, but the depth relief scales with a focal the "
             "clip cannot confirm; pass --focal PX or --fov DEG if you know the lens")
     low = []
