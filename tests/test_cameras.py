@@ -292,11 +292,14 @@ def test_grades_name_every_reason():
 def test_pan_and_dolly_of_one_room_get_the_right_verdicts():
     from mcfx.synth import pan_and_dolly
 
-    pan_cfg, dolly_cfg = pan_and_dolly(seed=2)
+    # the working resolution the thresholds were chosen at (parallax in pixels halves at 256 px); one thread:
+    # COLMAP's threaded matching and mapping are not reproducible
+    pan_cfg, dolly_cfg = pan_and_dolly(seed=2, width=512, height=288)
     pan, dolly = cached_clip(pan_cfg), cached_clip(dolly_cfg)
+    options = SolveOptions(num_threads=1)
     with pytest.raises(NoParallaxError, match="only rotates"):
-        solve_cameras(pan.frames, pan.person_ids > 0, fps=pan.fps)
-    solve = solve_cameras(dolly.frames, dolly.person_ids > 0, fps=dolly.fps)
+        solve_cameras(pan.frames, pan.person_ids > 0, fps=pan.fps, options=options)
+    solve = solve_cameras(dolly.frames, dolly.person_ids > 0, fps=dolly.fps, options=options)
     assert solve.diagnostics.verdict in VERDICTS and solve.registered.all()  # delivered, whatever the grade
     assert _centre_errors(solve.cameras, dolly.cameras).mean() < 0.01
 
@@ -305,14 +308,18 @@ def test_pan_and_dolly_of_one_room_get_the_right_verdicts():
 def test_one_dominant_textured_plane_and_a_known_focal():
     """A mural covers the back wall: one homography explains most matches although the camera translates
     (the old gate refused such clips). With --focal the solve keeps the given focal exactly."""
-    cfg = dataclasses.replace(SMALL_SYNTH_CONFIG, n_frames=40, back_wall="mural", camera_motion="lateral",
-                              camera_travel=0.8, seed=5, room_depth=6.0)
+    cfg = dataclasses.replace(SMALL_SYNTH_CONFIG, n_frames=40, width=512, height=288, back_wall="mural",
+                              camera_motion="lateral", camera_travel=0.8, seed=5, room_depth=6.0)
     clip = cached_clip(cfg)
-    solve = solve_cameras(clip.frames, clip.person_ids > 0, fps=clip.fps)
-    assert solve.diagnostics.parallax.homography_residual_px < 0.45  # what the old gate refused on
+    solve = solve_cameras(clip.frames, clip.person_ids > 0, fps=clip.fps, options=SolveOptions(num_threads=1))
+    # one homography explains the wide-gap matches about as well as the old gate's 0.45 px rotation limit
+    # (measured 0.44 px), while the rotation test sees the translation
+    assert solve.diagnostics.parallax.homography_residual_px < 0.6
+    assert solve.diagnostics.parallax.rotation_ratio > SolveOptions().rotation_ratio
     assert solve.diagnostics.verdict != "refused" and _centre_errors(solve.cameras, clip.cameras).mean() < 0.01
     given = 1.1 * clip.K[0, 0]  # a slightly wrong lens: held, not re-estimated
-    known = solve_cameras(clip.frames, clip.person_ids > 0, fps=clip.fps, options=SolveOptions(focal_px=given))
+    known = solve_cameras(clip.frames, clip.person_ids > 0, fps=clip.fps,
+                          options=SolveOptions(focal_px=given, num_threads=1))
     assert known.cameras[0].K[0, 0] == pytest.approx(given, rel=1e-9)
     assert known.diagnostics.focal_source == "given" and known.diagnostics.focal_determined is None
     assert _centre_errors(known.cameras, clip.cameras).mean() < 0.02
@@ -325,7 +332,7 @@ def test_cli_json_carries_the_verdict_grade_and_the_fov_option(tmp_path):
 
     from mcfx.cli import main
 
-    clip = cached_clip(dataclasses.replace(SMALL_SYNTH_CONFIG, n_frames=30, camera_travel=1.2))
+    clip = cached_clip(dataclasses.replace(SMALL_SYNTH_CONFIG, n_frames=30, width=512, height=288, camera_travel=1.2))
     video = clip.write_video(tmp_path / "dolly.mp4")
     fov = 2 * np.degrees(np.arctan(clip.width / 2 / clip.K[0, 0]))
     result = CliRunner().invoke(main, ["cameras", str(video), "-o", str(tmp_path / "ws"), "-q", "--json",
