@@ -621,6 +621,29 @@ def measure_parallax(scratch: _Scratch, feat: tuple[int, bool], pairs: list[tupl
         gaps=gaps, n_pairs=len(disps), n_matches=n_matches, **rot)
 
 
+def verified_matches(frames: np.ndarray, masks: np.ndarray | None, pairs: list[tuple[int, int]],
+                     options: SolveOptions | None = None) -> dict[tuple[int, int], tuple[np.ndarray, np.ndarray]]:
+    """SIFT matches of the given frame pairs, geometrically verified by COLMAP (the solve's own features:
+    first_octave 0, person pixels masked). Returns {(a, b): (xy_a (M, 2), xy_b (M, 2))} in COLMAP's pixel
+    convention (pixel centres at +0.5, so the image centre is (W/2, H/2)); pairs without a verified
+    geometry are left out."""
+    options = options or SolveOptions()
+    root = Path(tempfile.mkdtemp(prefix="mcfx_colmap_"))
+    try:
+        _quiet_colmap()
+        scratch = _Scratch(np.asarray(frames), None if masks is None else np.asarray(masks, bool), options, root)
+        feat = (0, scratch.mask_dir is not None)
+        scratch.match(feat, pairs)
+        out = {}
+        for a, b in pairs:
+            m = scratch.verified(feat, a, b)
+            if len(m):
+                out[(a, b)] = (scratch.keypoints(feat, a)[m[:, 0]], scratch.keypoints(feat, b)[m[:, 1]])
+        return out
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+
 # ---------------------------------------------------------------- one attempt
 
 def select_keyframes(motion_px: np.ndarray, target_px: float, max_gap: int) -> list[int]:

@@ -1,0 +1,105 @@
+"""Cameras of a clip whose camera only rotates (a pan or tilt): one focal length and one rotation per
+frame, every centre at the origin.
+
+`cameras.solve_cameras` refuses such clips (`NoParallaxError`: no depth from parallax), but a pan is
+still fully described by its rotations and focal: other frames map onto a frame exactly by the
+homographies K R_b R_a^T K^-1, which is what clean plates, stabilised overlays and a layered depth
+engine need (issue 13 builds on this). A rotating camera determines its focal length from those
+homographies (pure-rotation self-calibration, `geometry.fit_rotation_only`); a static camera does not
+(pass the focal then, e.g. the 60 deg prior).
+
+    solve = solve_rotation_only(frames, masks)   # frames (N, H, W, 3) uint8, masks (N, H, W) bool or None
+    solve.focal, solve.cameras()                 # mcfx.geometry.Camera per frame
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mcfx.errors import McfxError
+from mcfx.geometry import Camera, fit_rotation_only
+
+
+@dataclass(frozen=True)
+class RotationSolve:
+    """focal (px, working resolution); rotations (N, 3, 3) world-to-camera (frame 0 = identity);
+    residual_px: median pixel residual of the matches under the final rotations; width, height."""
+
+    focal: float
+    rotations: np.ndarray
+    residual_px: float
+    width: int
+    height: int
+
+    def cameras(self) -> list[Camera]:
+        """One pinhole camera per frame, all centres at the world origin (our pixel convention)."""
+        K = np.array([[self.focal, 0, self.width / 2 - 0.5], [0, self.focal, self.height / 2 - 0.5], [0, 0, 1.0]])
+        out = []
+        for R in self.rotations:
+            T = np.eye(4)
+            T[:3, :3] = R
+            out.append(Camera(K.copy(), T))
+        return out
+
+
+def rotation_pairs(n: int, gaps: tuple[int, ...] = (1, 4, 8)) -> list[tuple[int, int]]:
+    """Frame pairs whose relative rotations are measured: every frame with the frames `gaps` ahead
+    (consecutive pairs chain the clip; the wider ones keep the chain from drifting)."""
+    return [(i, i + g) for g in gaps for i in range(n - g)]
+
+
+def solve_rotation_only(frames: np.ndarray, masks: np.ndarray | None = None, focal: float | None = None,
+                        gaps: tuple[int, ...] = (1, 4, 8)) -> RotationSolve:
+    """Focal (fitted unless given) and per-frame rotations of a purely rotating camera.
+
+    Relative rotations of the pairs `rotation_pairs` are measured at the focal (Wahba on the verified
+    matches), chained from frame 0 through consecutive pairs, then all refined together (robust least
+    squares over the rotation vectors, frame 0 held)."""
+    from scipy.optimize import least_squares
+    from scipy.sparse import lil_matrix
+    from scipy.spatial.transform import Rotation
+
+    from mcfx.cameras import verified_matches
+
+    frames = np.asarray(frames)
+    n, h, w = frames.shape[:3]
+    pairs = rotation_pairs(n, gaps)
+    matches = {k: v for k, v in verified_matches(frames, masks, pairs).items() if len(v[0]) >= 8}
+    missing = [i for i in range(n - 1) if (i, i + 1) not in matches]
+    if missing:
+        raise McfxError(f"frames {missing[0]} and {missing[0] + 1} could not be matched (too little texture, "
+                        "blur or a cut)", "the rotation solve needs a continuous shot")
+    if focal is None:
+        wide = [v for (a, b), v in matches.items() if b - a == max(gaps)] or list(matches.values())
+        focal = fit_rotation_only(wide, w, h).focal
+    keys = sorted(matches)
+    fit = fit_rotation_only([matches[k] for k in keys], w, h, focal=focal)
+    relative = dict(zip(keys, fit.rotations))  # x_b ~ K R_ab K^-1 x_a, R_ab = R_b R_a^T
+    rotations = [np.eye(3)]
+    for i in range(n - 1):
+        rotations.append(relative[(i, i + 1)] @ rotations[-1])
+    rotvecs = Rotation.from_matrix(np.array(rotations[1:])).as_rotvec().ravel()
+    rel_inv = Rotation.from_matrix(np.array([relative[k] for k in keys])).inv()
+    a_idx = np.array([a for a, _ in keys])
+    b_idx = np.array([b for _, b in keys])
+
+    def residuals(x: np.ndarray) -> np.ndarray:
+        R = Rotation.concatenate([Rotation.identity(), Rotation.from_rotvec(x.reshape(-1, 3))])
+        return (rel_inv * R[b_idx] * R[a_idx].inv()).as_rotvec().ravel()
+
+    sparsity = lil_matrix((3 * len(keys), 3 * (n - 1)), dtype=int)
+    for k, (a, b) in enumerate(keys):
+        for frame in (a, b):
+            if frame > 0:
+                sparsity[3 * k:3 * k + 3, 3 * (frame - 1):3 * frame] = 1
+    scale = np.radians(0.05)  # relative rotations measured to ~0.01-0.05 deg; beyond that: an outlier pair
+    result = least_squares(residuals, rotvecs, jac_sparsity=sparsity, loss="soft_l1", f_scale=scale)
+    final = np.concatenate([np.eye(3)[None], Rotation.from_rotvec(result.x.reshape(-1, 3)).as_matrix()])
+    errors = []
+    centre = np.array([w / 2.0, h / 2.0])
+    for (a, b), (ua, ub) in matches.items():
+        r = np.c_[(ua - centre) / focal, np.ones(len(ua))] @ (final[b] @ final[a].T).T
+        errors.append(np.linalg.norm(r[:, :2] / r[:, 2:] * focal + centre - ub, axis=1))
+    return RotationSolve(float(focal), final, float(np.median(np.concatenate(errors))), w, h)

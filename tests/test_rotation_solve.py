@@ -1,0 +1,37 @@
+"""Cameras of a purely rotating camera: focal from pure-rotation self-calibration, rotations per frame."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mcfx.rotation_solve import rotation_pairs, solve_rotation_only
+from mcfx.synth import SceneConfig
+
+from .conftest import cached_clip
+
+
+def _angle_deg(R: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+
+
+def test_rotation_pairs_chain_the_clip_and_reach_wide():
+    pairs = rotation_pairs(10, gaps=(1, 4))
+    assert [(i, i + 1) for i in range(9)] == pairs[:9] and (5, 9) in pairs and (6, 10) not in pairs
+
+
+@pytest.mark.slow
+def test_a_generated_pan_gives_its_focal_and_rotations():
+    clip = cached_clip(SceneConfig(n_frames=30, width=512, height=288, seed=4, camera_motion="rotation",
+                                   rotation_deg=25, fov_deg=70))
+    solve = solve_rotation_only(clip.frames, clip.person_ids > 0)
+    assert abs(solve.focal / clip.K[0, 0] - 1) < 0.03, (solve.focal, clip.K[0, 0])
+    gt = clip.world_to_cam[:, :3, :3]
+    errors = [_angle_deg((solve.rotations[i] @ solve.rotations[0].T).T @ (gt[i] @ gt[0].T)) for i in range(len(gt))]
+    assert max(errors) < 0.3, max(errors)
+    assert solve.residual_px < 0.5
+    cams = solve.cameras()
+    assert np.allclose([c.center for c in cams], 0.0) and cams[0].K[0, 0] == solve.focal
+    # a given focal is used as it is (a static camera cannot determine one)
+    held = solve_rotation_only(clip.frames, clip.person_ids > 0, focal=clip.K[0, 0])
+    assert held.focal == clip.K[0, 0]
