@@ -1,0 +1,86 @@
+"""Clean plates for a camera that only rotates or stands still: other frames map onto the target frame
+exactly by homographies, so no depth is needed.
+
+A pan's frames s and t are related by x_t ~ K R_t R_s^T K^-1 x_s (`mcfx.rotation_solve`); a static camera
+is the identity. For every hole pixel (the target's dilated person mask) the samples of the other frames
+that see the background there (inside the source image and outside its own dilated person mask) are
+collected, nearest in time first, and their per-pixel median fills the hole: the median rejects what one
+source gets wrong (a shadow, a missed limb). Only pixels no frame saw free are inpainted.
+Groundwork for issue 13: the commands do not call it yet.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Iterator, Sequence
+
+import cv2
+import numpy as np
+
+from mcfx.effects.remove_people import INPAINTED, NOT_HOLE, RemovedFrame, _as_mask, _dilate, _resize_mask
+
+
+@dataclass(frozen=True)
+class RotationPlateParams:
+    dilate: int = 3          # grow the target's person mask (masks miss hair and edges)
+    source_dilate: int = 5   # ... and each source's, so no edge of a person is copied in
+    max_samples: int = 9     # background samples per hole pixel whose median fills it
+    window: int = 300        # sources at most this many frames away
+    inpaint_radius: int = 5
+
+
+def homography(K: np.ndarray, R_target: np.ndarray, R_source: np.ndarray) -> np.ndarray:
+    """(3, 3) map of source pixels onto target pixels for a camera that rotated from R_source to R_target
+    (world-to-camera rotations, one K)."""
+    return K @ R_target @ R_source.T @ np.linalg.inv(K)
+
+
+def remove_people_rotation(frames: Sequence[np.ndarray], masks: Sequence[np.ndarray], K: np.ndarray,
+                           rotations: np.ndarray, params: RotationPlateParams | None = None,
+                           indices: Sequence[int] | None = None) -> Iterator[RemovedFrame]:
+    """Yield a `RemovedFrame` per target index. frames (N, H, W, 3) uint8 at the resolution K describes;
+    masks: person masks (any resolution, True / 255 = person); rotations (N, 3, 3) world-to-camera (all
+    identity for a static camera). fill_source holds the nearest source that contributed a sample."""
+    params = params or RotationPlateParams()
+    n = len(frames)
+    H, W = np.asarray(frames[0]).shape[:2]
+    person = [_resize_mask(_as_mask(masks[i]), (W, H)) for i in range(n)]
+    free = [~_dilate(m, params.source_dilate) for m in person]
+    for t in (range(n) if indices is None else indices):
+        target = np.asarray(frames[t])
+        hole = _dilate(person[t], params.dilate)
+        fill_source = np.full((H, W), NOT_HOLE, np.int32)
+        if not hole.any():
+            yield RemovedFrame(t, target.copy(), hole, fill_source, ())
+            continue
+        ys, xs = np.nonzero(hole)
+        samples = np.zeros((params.max_samples, len(ys), 3), np.float32)
+        count = np.zeros(len(ys), np.int32)
+        fill_source[hole] = INPAINTED
+        used = []
+        order = sorted((s for s in range(n) if s != t and abs(s - t) <= params.window), key=lambda s: abs(s - t))
+        for s in order:
+            if (count >= params.max_samples).all():
+                break
+            Hs = homography(K, rotations[t], rotations[s])
+            warped = cv2.warpPerspective(np.asarray(frames[s]), Hs, (W, H), flags=cv2.INTER_LINEAR)
+            ok = cv2.warpPerspective(free[s].astype(np.uint8), Hs, (W, H), flags=cv2.INTER_NEAREST,
+                                     borderValue=0)[ys, xs] > 0
+            ok &= count < params.max_samples
+            if not ok.any():
+                continue
+            used.append(s)
+            samples[count[ok], np.flatnonzero(ok)] = warped[ys[ok], xs[ok]]
+            first = ok & (count == 0)
+            fill_source[ys[first], xs[first]] = s
+            count[ok] += 1
+        image = target.copy()
+        seen = count > 0
+        if seen.any():
+            stack = np.where(np.arange(params.max_samples)[:, None, None] < count[None, :, None], samples, np.nan)
+            image[ys[seen], xs[seen]] = np.clip(np.nanmedian(stack[:, seen], axis=0) + 0.5, 0, 255).astype(np.uint8)
+        unseen = np.zeros((H, W), np.uint8)
+        unseen[ys[~seen], xs[~seen]] = 1
+        if unseen.any():
+            image = cv2.inpaint(image, unseen, params.inpaint_radius, cv2.INPAINT_TELEA)
+        yield RemovedFrame(t, image, hole, fill_source, tuple(used))

@@ -1,0 +1,56 @@
+"""Clean plates from homographies for a camera that only pans or stands still (no depth needed)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mcfx.effects.plate_rotation import homography, remove_people_rotation
+from mcfx.effects.remove_people import inpaint_only
+from mcfx.rotation_solve import solve_rotation_only
+from mcfx.synth import SceneConfig
+
+from .conftest import cached_clip
+
+
+def _psnr(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:
+    err = float(((a.astype(float) - b.astype(float))[mask] ** 2).mean())
+    return float("inf") if err == 0 else 10 * np.log10(255 ** 2 / err)
+
+
+def test_homography_of_a_pan_maps_a_ray_to_its_rotated_image():
+    K = np.array([[400.0, 0, 255.5], [0, 400.0, 143.5], [0, 0, 1]])
+    c, s = np.cos(0.2), np.sin(0.2)
+    R = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    ray = np.array([0.1, -0.05, 1.0])  # a world direction, seen by the source (identity) and the target (R)
+    x_src, x_tgt = K @ ray, K @ (R @ ray)
+    mapped = homography(K, R, np.eye(3)) @ x_src
+    np.testing.assert_allclose(mapped[:2] / mapped[2], x_tgt[:2] / x_tgt[2], atol=1e-9)
+
+
+@pytest.mark.slow
+def test_a_generated_pan_gets_clean_plates_from_other_frames():
+    clip = cached_clip(SceneConfig(n_frames=30, width=512, height=288, seed=4, camera_motion="rotation",
+                                   rotation_deg=25, fov_deg=70))
+    masks = clip.person_ids > 0
+    solve = solve_rotation_only(clip.frames, masks)  # the solved pan, not the true one
+    ours, baseline = [], []
+    for r in remove_people_rotation(clip.frames, masks, solve.cameras()[0].K, solve.rotations,
+                                    indices=range(0, 30, 5)):
+        if r.hole.any():
+            assert r.filled_fraction > 0.98
+            ours.append(_psnr(r.image, clip.background[r.index], r.hole))
+            baseline.append(_psnr(inpaint_only(clip.frames[r.index], masks[r.index]), clip.background[r.index],
+                                  r.hole))
+    assert ours and min(ours) >= 30.0, ours
+    assert np.median(ours) >= np.median(baseline) + 6.0, (ours, baseline)
+
+
+def test_a_static_camera_fills_from_frames_where_the_background_was_seen():
+    clip = cached_clip(SceneConfig(n_frames=16, width=256, height=144, seed=1, camera_motion="static"))
+    masks = clip.person_ids > 0
+    rotations = np.repeat(np.eye(3)[None], len(clip.frames), axis=0)
+    r = next(remove_people_rotation(clip.frames, masks, clip.K, rotations, indices=[8]))
+    seen = r.fill_source >= 0
+    assert seen.sum() > 0.5 * r.hole.sum()  # walking people uncover most of their background within 16 frames
+    assert _psnr(r.image, clip.background[8], seen) > 40.0
