@@ -54,3 +54,34 @@ def test_a_static_camera_fills_from_frames_where_the_background_was_seen():
     seen = r.fill_source >= 0
     assert seen.sum() > 0.5 * r.hole.sum()  # walking people uncover most of their background within 16 frames
     assert _psnr(r.image, clip.background[8], seen) > 40.0
+
+
+@pytest.mark.slow
+def test_remove_people_command_on_a_pan_fills_through_homographies(tmp_path, monkeypatch):
+    """`mcfx depth` refuses a pan (no parallax, no single-view checkpoint installed); `mcfx remove-people`
+    still removes the people, from the other frames through the rotation's homographies."""
+    import json
+
+    from click.testing import CliRunner
+
+    from mcfx.cli import main
+    from mcfx.people.learned import learned_available
+    from mcfx.synth import pan_and_dolly
+    from mcfx.video import read_frames
+
+    if not learned_available():
+        pytest.skip("the person detector (mediapipe) is not installed: no masks without mattes")
+    monkeypatch.setenv("MCFX_HOME", str(tmp_path / "home"))  # no checkpoint installed
+    pan = cached_clip(pan_and_dolly(seed=2)[0])
+    video = pan.write_video(tmp_path / "pan.mp4")
+    out = tmp_path / "clean.mp4"
+    res = CliRunner().invoke(main, ["remove-people", str(video), "-o", str(out), "--quiet", "--json"])
+    assert res.exit_code == 0, res.output
+    summary = json.loads(res.stdout)
+    assert summary["fill"].startswith("homographies") and summary["frames"] == pan.n_frames
+    assert summary["filled_from_frames"] > 0.95
+    frames = np.stack(list(read_frames(out)))
+    people = pan.person_ids > 0
+    before = np.abs(pan.frames.astype(int) - pan.background.astype(int))[people].mean()
+    after = np.abs(frames.astype(int) - pan.background.astype(int))[people].mean()
+    assert after < 0.35 * before, (before, after)  # the people are gone (what BlazePose misses stays)

@@ -77,6 +77,23 @@ def workspace_sequences(ws):
     return cams, depths, masks
 
 
+def rotation_workspace(clip: str, workspace: str | None, fps: float | None, progress):
+    """For a clip whose camera only pans or stands still (`mcfx depth` refused it for lack of parallax):
+    its workspace (person masks from the people pass that ran before the camera solve) and the camera's
+    focal and rotations (`mcfx.rotation_solve`) at working resolution."""
+    from mcfx.rotation_solve import solve_rotation_only
+    from mcfx.workspace import MANIFEST, Workspace
+
+    path = Path(clip)
+    ws = Workspace.existing(path) if path.is_dir() and (path / MANIFEST).exists() else \
+        Workspace.open(path, workspace, fps=fps)
+    with progress.stage("cameras: rotation solve", total=1) as tick:
+        masks = np.stack([ws.load_people_mask(i) for i in range(ws.n_frames)])
+        solve = solve_rotation_only(ws.frames(), masks if masks.any() else None)
+        tick.advance()
+    return ws, solve
+
+
 # -- the command --------------------------------------------------------------------------------------
 
 @click.command("remove-people")
@@ -100,8 +117,14 @@ def workspace_sequences(ws):
 @click.option("--json", "as_json", is_flag=True, help="Print a machine-readable summary on stdout.")
 def remove_people_command(clip, output, workspace, fps, window, max_sources, dilate, export_dir, allow_empty,
                           overwrite, quiet, as_json):
-    """Remove the people of CLIP; holes are filled with what other frames saw behind them."""
+    """Remove the people of CLIP; holes are filled with what other frames saw behind them.
+
+    A camera that only pans or stands still gives no depth; its holes are then filled through the
+    homographies between frames (`mcfx.effects.plate_rotation`), which need none."""
+    from mcfx.effects.plate_rotation import RotationPlateParams, remove_people_rotation
     from mcfx.effects.remove_people import INPAINTED, RemovePeopleParams, any_people, remove_people
+    from mcfx.errors import NoParallaxError
+    from mcfx.geometry import scale_intrinsics
     from mcfx.render import Renderer, create_context
     from mcfx.video import VideoWriter
     from mcfx.workspace import atomic_write_image, atomic_write_json
@@ -111,8 +134,17 @@ def remove_people_command(clip, output, workspace, fps, window, max_sources, dil
     export = Path(export_dir) if export_dir else None
     if export is not None and export.exists() and any(export.iterdir()) and not overwrite:
         raise McfxError(f"export folder {export} is not empty", "pass --overwrite or choose another --export")
-    ws = open_effect_workspace(clip, workspace, fps, progress)
-    cams, depths, masks = workspace_sequences(ws)
+    pan = None
+    try:
+        ws = open_effect_workspace(clip, workspace, fps, progress)
+        cams, depths, masks = workspace_sequences(ws)
+    except NoParallaxError as err:
+        progress.message(f"remove-people: {err.problem}; filling from other frames through the homographies "
+                         "of the camera's rotation instead")
+        ws, pan = rotation_workspace(clip, workspace, fps, progress)
+        from mcfx.effects import LazySequence
+
+        masks = LazySequence(ws.n_frames, ws.load_people_mask, cache=16)
     if not any_people(masks):
         if not allow_empty:
             raise McfxError(f"no people were found in {clip}",
@@ -125,14 +157,22 @@ def remove_people_command(clip, output, workspace, fps, window, max_sources, dil
         return
     params = RemovePeopleParams(window=window, max_sources=max_sources, dilate=dilate)
     tmp = Path(tempfile.mkdtemp(prefix=".remove_people.", dir=ws.path))
-    renderer = Renderer(create_context())
+    renderer = Renderer(create_context()) if pan is None else None
     per_frame = []
     try:
         frames = source_frame_store(ws, tmp, progress)
-        with VideoWriter(out, ws.fps, ws.source_size, audio_from=ws.source_path) as writer:
+        if pan is None:
             registered = [bool(f.get("registered", True)) for f in ws.load_camera_json()["frames"]]
-            for res in remove_people(renderer, frames, depths, cams, masks, params, progress=progress,
-                                     usable_sources=registered):
+            results = remove_people(renderer, frames, depths, cams, masks, params, progress=progress,
+                                    usable_sources=registered)
+        else:
+            (w, h), (sw, sh) = ws.working_size, ws.source_size
+            K = scale_intrinsics(pan.cameras()[0].K, sw / w, sh / h)
+            results = _with_progress(remove_people_rotation(frames, masks, K, pan.rotations,
+                                                            RotationPlateParams(dilate=dilate, window=window)),
+                                     ws.n_frames, progress)
+        with VideoWriter(out, ws.fps, ws.source_size, audio_from=ws.source_path) as writer:
+            for res in results:
                 writer.write(res.image)
                 per_frame.append({"index": res.index, "hole_pixels": res.hole_pixels,
                                   "filled_from_frames": res.filled_from_frames, "sources": list(res.sources)})
@@ -141,13 +181,15 @@ def remove_people_command(clip, output, workspace, fps, window, max_sources, dil
                     fill = np.where(res.fill_source == INPAINTED, 65535, res.fill_source + 1).astype(np.uint16)
                     atomic_write_image(export / "fill" / f"{res.index:05d}.png", fill)
     finally:
-        renderer.release()
+        if renderer is not None:
+            renderer.release()
         shutil.rmtree(tmp, ignore_errors=True)
     hole = sum(f["hole_pixels"] for f in per_frame)
     from_frames = sum(f["filled_from_frames"] for f in per_frame)
     summary = {"output": str(out), "frames": len(per_frame), "hole_pixels": hole,
                "filled_from_frames": from_frames / hole if hole else 1.0,
                "mean_sources": float(np.mean([len(f["sources"]) for f in per_frame])),
+               "fill": "depth heightfields" if pan is None else "homographies (the camera only rotates)",
                "export": str(export) if export else None}
     if export is not None:
         atomic_write_json(export / "summary.json", {**summary, "per_frame": per_frame})
@@ -156,3 +198,12 @@ def remove_people_command(clip, output, workspace, fps, window, max_sources, dil
         f"hole pixels filled from other frames: {summary['filled_from_frames']:.1%} (the rest inpainted); "
         f"{summary['mean_sources']:.1f} source frames per frame",
     ] + ([f"clean plates and fill maps: {export}"] if export else []))
+
+
+def _with_progress(results, total: int, progress):
+    """Progress (frame i/N, rate, ETA) around a generator of RemovedFrames."""
+    with progress.stage("remove-people", total=total) as tick:
+        for res in results:
+            tick.note(f"{len(res.sources)} sources, {100 * res.filled_fraction:.0f}% from frames")
+            tick.advance()
+            yield res

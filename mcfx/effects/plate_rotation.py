@@ -6,7 +6,7 @@ is the identity. For every hole pixel (the target's dilated person mask) the sam
 that see the background there (inside the source image and outside its own dilated person mask) are
 collected, nearest in time first, and their per-pixel median fills the hole: the median rejects what one
 source gets wrong (a shadow, a missed limb). Only pixels no frame saw free are inpainted.
-Groundwork for issue 13: the commands do not call it yet.
+`mcfx remove-people` uses it when `mcfx depth` refuses a clip for lack of parallax.
 """
 
 from __future__ import annotations
