@@ -189,7 +189,8 @@ def remove_people_command(clip, output, workspace, fps, window, max_sources, dil
     summary = {"output": str(out), "frames": len(per_frame), "hole_pixels": hole,
                "filled_from_frames": from_frames / hole if hole else 1.0,
                "mean_sources": float(np.mean([len(f["sources"]) for f in per_frame])),
-               "fill": "depth heightfields" if pan is None else "homographies (the camera only rotates or stands still)",
+               "fill": ("depth heightfields" if pan is None
+                        else "homographies (the camera only rotates or stands still)"),
                "export": str(export) if export else None}
     if export is not None:
         atomic_write_json(export / "summary.json", {**summary, "per_frame": per_frame})
