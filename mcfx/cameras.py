@@ -726,7 +726,10 @@ def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, opt
     pycolmap.set_random_seed(options.seed)
     with scratch.quiet():
         models = pycolmap.incremental_mapping(scratch.db(oc), scratch.images, out, options=opts)
-    usable = lambda ms: {k: r for k, r in ms.items() if r.num_reg_images() >= 2 and r.num_points3D() >= 10}  # noqa: E731
+
+    def usable(ms: dict) -> dict:
+        return {k: r for k, r in ms.items() if r.num_reg_images() >= 2 and r.num_points3D() >= 10}
+
     if not usable(models) and options.low_parallax_init_angle_deg < opts.mapper.init_min_tri_angle:
         # COLMAP starts a model only from two views whose rays meet at >= 16 deg (halved once when that
         # fails); a camera that travels 0.3 m past a room 4-7 m deep never gets there.
@@ -1175,7 +1178,8 @@ def _grade(best: AttemptReport, other: AttemptReport, focal_rel: float, parallax
         grades.append("focal uncertain")
         warnings.append(f"attempts from different starting focals agree on the camera path but not on the focal "
                         f"length ({best.focal:.0f} vs {other.focal:.0f} px, {focal_rel:.1%} apart): depth relief "
-                        f"scales with a focal the clip cannot confirm; pass --focal PX or --fov DEG if you know the lens")
+                        f"scales with a focal the clip cannot confirm; pass --focal PX or --fov DEG if you know "
+                        "the lens")
     elif best.focal_determined is False:
         grades.append("focal uncertain")
         lo, hi = best.focal_profile_px
