@@ -1073,7 +1073,6 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
                         break
                 if not queue and accepted is None and len(tried) == len(attempts) and options.focal_px is None:
                     queue += _settled_attempts(results, tried, max(w, h))
-        reports = tuple(r.report for r in results)
         if accepted is None and not consistent:
             raise _failure(results, parallax, options, n, comparisons)
         a, b, frel, prel = accepted or min(consistent, key=lambda c: (c[2], c[3]))
@@ -1105,7 +1104,8 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
             median_tri_angle_deg=best.report.median_tri_angle_deg, parallax=parallax, attempts=reports,
             chosen_attempt=best.report.name,
             agreement={"with": other.report.name, "focal_rel": frel, "path_rel": prel},
-            seconds=time.perf_counter() - t0, focal_determined=best.report.focal_determined,
+            seconds=time.perf_counter() - t0,
+            focal_determined=False if prior is not None else best.report.focal_determined,
             warnings=warnings,
             focal_source="given" if options.focal_px is not None else "prior" if prior is not None else "solved")
         progress.message(f"cameras: {verdict} solve ({best.report.name}, agrees with {other.report.name}: "
