@@ -208,7 +208,8 @@ def _wahba(a: np.ndarray, b: np.ndarray, w: np.ndarray) -> np.ndarray:
     return U @ D @ Vt
 
 
-def _rotation_residuals(R: np.ndarray, ua: np.ndarray, ub: np.ndarray, focal: float, centre: np.ndarray) -> np.ndarray:
+def rotation_residuals(R: np.ndarray, ua: np.ndarray, ub: np.ndarray, focal: float, centre: np.ndarray) -> np.ndarray:
+    """(M,) pixel distances between ub and ua mapped by K R K^-1 (focal, principal point `centre`)."""
     r = _rays(ua, focal, centre) @ R.T
     z = np.where(r[:, 2] > 1e-6, r[:, 2], 1e-6)  # rays turned behind the camera: huge residual, as they should
     uv = r[:, :2] / z[:, None] * focal + centre
@@ -239,7 +240,7 @@ def fit_rotation_only(matches: list[tuple[np.ndarray, np.ndarray]], width: int, 
             w = np.ones(len(ua))
             for _ in range(3):
                 R = _wahba(ra, rb, w)
-                e = _rotation_residuals(R, ua, ub, f, centre)
+                e = rotation_residuals(R, ua, ub, f, centre)
                 w = np.minimum(1.0, huber_px / np.maximum(e, 1e-9))
             rots.append(R)
             res.append(e)
@@ -249,10 +250,7 @@ def fit_rotation_only(matches: list[tuple[np.ndarray, np.ndarray]], width: int, 
         _, rots, res = at_focal(float(focal))
         return RotationFit(float(focal), np.array(rots), tuple(res))
     grid = long_side * np.geomspace(0.25, 4.0, 25)
-    scores = [at_focal(f)[0] for f in grid]
-    k = int(np.argmin(scores))
-    lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
-    fine = np.geomspace(lo, hi, 13)
-    best = min(fine, key=lambda f: at_focal(f)[0])
-    _, rots, res = at_focal(float(best))
-    return RotationFit(float(best), np.array(rots), tuple(res))
+    k = int(np.argmin([at_focal(f)[0] for f in grid]))
+    fine = np.geomspace(grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)], 13)
+    best_focal, (_, rots, res) = min(((float(f), at_focal(f)) for f in fine), key=lambda fr: fr[1][0])
+    return RotationFit(best_focal, np.array(rots), tuple(res))

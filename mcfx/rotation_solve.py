@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mcfx.errors import McfxError
-from mcfx.geometry import Camera, fit_rotation_only
+from mcfx.geometry import Camera, fit_rotation_only, rotation_residuals
 
 
 @dataclass(frozen=True)
@@ -97,9 +97,6 @@ def solve_rotation_only(frames: np.ndarray, masks: np.ndarray | None = None, foc
     scale = np.radians(0.05)  # relative rotations measured to ~0.01-0.05 deg; beyond that: an outlier pair
     result = least_squares(residuals, rotvecs, jac_sparsity=sparsity, loss="soft_l1", f_scale=scale)
     final = np.concatenate([np.eye(3)[None], Rotation.from_rotvec(result.x.reshape(-1, 3)).as_matrix()])
-    errors = []
     centre = np.array([w / 2.0, h / 2.0])
-    for (a, b), (ua, ub) in matches.items():
-        r = np.c_[(ua - centre) / focal, np.ones(len(ua))] @ (final[b] @ final[a].T).T
-        errors.append(np.linalg.norm(r[:, :2] / r[:, 2:] * focal + centre - ub, axis=1))
+    errors = [rotation_residuals(final[b] @ final[a].T, ua, ub, focal, centre) for (a, b), (ua, ub) in matches.items()]
     return RotationSolve(float(focal), final, float(np.median(np.concatenate(errors))), w, h)
