@@ -39,21 +39,32 @@ def remove_people_rotation(frames: Sequence[np.ndarray], masks: Sequence[np.ndar
                            rotations: np.ndarray, params: RotationPlateParams | None = None,
                            indices: Sequence[int] | None = None) -> Iterator[RemovedFrame]:
     """Yield a `RemovedFrame` per target index. frames (N, H, W, 3) uint8 at the resolution K describes;
-    masks: person masks (any resolution, True / 255 = person); rotations (N, 3, 3) world-to-camera (all
-    identity for a static camera). fill_source holds the nearest source that contributed a sample."""
+    masks: person masks (any one resolution, True / 255 = person); rotations (N, 3, 3) world-to-camera (all
+    identity for a static camera). fill_source holds the nearest source that contributed a sample.
+
+    Only the hole's bounding box is warped, and the sources' "background" masks are kept at the masks'
+    own resolution (warped up with the frame's homography), so memory and time do not grow with the
+    frame size beyond the hole."""
     params = params or RotationPlateParams()
     n = len(frames)
     H, W = np.asarray(frames[0]).shape[:2]
-    person = [_resize_mask(_as_mask(masks[i]), (W, H)) for i in range(n)]
-    free = [~_dilate(m, params.source_dilate) for m in person]
+    mh, mw = _as_mask(masks[0]).shape
+    sx, sy = W / mw, H / mh
+    up = np.array([[sx, 0, 0.5 * sx - 0.5], [0, sy, 0.5 * sy - 0.5], [0, 0, 1.0]])  # mask pixel -> frame pixel
+    radius = max(1, int(round(params.source_dilate / min(sx, sy)))) if params.source_dilate > 0 else 0
+    free = [~_dilate(_as_mask(masks[i]), radius) for i in range(n)]  # at mask resolution
     for t in (range(n) if indices is None else indices):
         target = np.asarray(frames[t])
-        hole = _dilate(person[t], params.dilate)
+        hole = _dilate(_resize_mask(_as_mask(masks[t]), (W, H)), params.dilate)
         fill_source = np.full((H, W), NOT_HOLE, np.int32)
         if not hole.any():
             yield RemovedFrame(t, target.copy(), hole, fill_source, ())
             continue
         ys, xs = np.nonzero(hole)
+        x0, y0 = int(xs.min()), int(ys.min())
+        box = (int(xs.max()) - x0 + 1, int(ys.max()) - y0 + 1)
+        shift = np.array([[1.0, 0, -x0], [0, 1.0, -y0], [0, 0, 1.0]])  # frame pixel -> box pixel
+        by, bx = ys - y0, xs - x0
         samples = np.zeros((params.max_samples, len(ys), 3), np.float32)
         count = np.zeros(len(ys), np.int32)
         fill_source[hole] = INPAINTED
@@ -62,15 +73,15 @@ def remove_people_rotation(frames: Sequence[np.ndarray], masks: Sequence[np.ndar
         for s in order:
             if (count >= params.max_samples).all():
                 break
-            Hs = homography(K, rotations[t], rotations[s])
-            warped = cv2.warpPerspective(np.asarray(frames[s]), Hs, (W, H), flags=cv2.INTER_LINEAR)
-            ok = cv2.warpPerspective(free[s].astype(np.uint8), Hs, (W, H), flags=cv2.INTER_NEAREST,
-                                     borderValue=0)[ys, xs] > 0
+            Hs = shift @ homography(K, rotations[t], rotations[s])
+            ok = cv2.warpPerspective(free[s].astype(np.uint8), Hs @ up, box, flags=cv2.INTER_NEAREST,
+                                     borderValue=0)[by, bx] > 0
             ok &= count < params.max_samples
             if not ok.any():
                 continue
+            warped = cv2.warpPerspective(np.asarray(frames[s]), Hs, box, flags=cv2.INTER_LINEAR)
             used.append(s)
-            samples[count[ok], np.flatnonzero(ok)] = warped[ys[ok], xs[ok]]
+            samples[count[ok], np.flatnonzero(ok)] = warped[by[ok], bx[ok]]
             first = ok & (count == 0)
             fill_source[ys[first], xs[first]] = s
             count[ok] += 1
