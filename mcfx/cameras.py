@@ -1134,9 +1134,7 @@ def _attempts_for(options: SolveOptions) -> tuple[Attempt, ...]:
 def _refuse_without_parallax(parallax: ParallaxCheck, options: SolveOptions) -> None:
     """NoParallaxError before any mapping when the wide-gap matches say the camera is static or only rotates."""
     hint = ("depth from parallax needs a camera that moves through the scene (a hand-held or walking camera), "
-            "not one on a tripod; `mcfx remove-people` works on such clips as they are, and `mcfx depth` gives them "
-            "depth from the single-view network once its checkpoint is installed: "
-            "mcfx weights install best_depth_Ours_Bilinear_inc_3_net_G.pth")
+            "not one on a tripod")
     if parallax.n_pairs == 0:
         raise McfxError("no frames of the clip could be matched to frames 8 or more apart "
                         "(too little texture, too much blur, or a cut)",

@@ -179,13 +179,24 @@ def solve_and_pair(ws: Workspace, options: DepthOptions, progress: Progress):
     return solve, stage_pairs(ws, solve, options, progress)
 
 
+def with_fallback_hint(err: NoParallaxError) -> NoParallaxError:
+    """The camera solve's refusal plus what still works on such a clip (one place for both commands)."""
+    return NoParallaxError(err.problem, (err.hint + "; " if err.hint else "") +
+                           "`mcfx remove-people` works on such clips as they are, and `mcfx depth` gives them depth "
+                           "from the single-view network once its checkpoint is installed: "
+                           "mcfx weights install best_depth_Ours_Bilinear_inc_3_net_G.pth")
+
+
 def run_cameras(clip: str | Path, out: str | Path | None = None, options: DepthOptions = DepthOptions(),
                 progress: Progress | None = None):
     """`mcfx cameras`: the workspace, its CameraSolve and keyframe pairs (each stage cached)."""
     progress = progress or Progress(quiet=True)
     ws = Workspace.open(clip, out, fps=options.fps, long_side=options.long_side, max_frames=options.max_frames)
     with ws.lock():
-        solve, chosen = solve_and_pair(ws, options, progress)
+        try:
+            solve, chosen = solve_and_pair(ws, options, progress)
+        except NoParallaxError as err:
+            raise with_fallback_hint(err) from None
     return ws, solve, chosen
 
 
@@ -405,11 +416,7 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
                 verdict, camera_warnings = solve.diagnostics.verdict, list(solve.diagnostics.warnings)
         except NoParallaxError as err:
             if options.weights is None and checkpoints.find_installed(3) is None:
-                if "inc_3" in err.hint:
-                    raise
-                raise NoParallaxError(err.problem, (err.hint + "; " if err.hint else "") +
-                                      "or install the single-view checkpoint to get depth anyway: "
-                                      "mcfx weights install best_depth_Ours_Bilinear_inc_3_net_G.pth") from None
+                raise with_fallback_hint(err) from None
             verdict = f"no parallax: {err.problem}"
             progress.message(f"cameras: {err.problem}; using the single-view network instead")
             have_parallax = False
