@@ -10,11 +10,15 @@ homographies (pure-rotation self-calibration, `geometry.fit_rotation_only`); a s
 
     solve = solve_rotation_only(frames, masks)   # frames (N, H, W, 3) uint8, masks (N, H, W) bool or None
     solve.focal, solve.cameras()                 # mcfx.geometry.Camera per frame
+
+`solve_still_camera` is what the pipeline runs on a clip the parallax solve refused: it grades the clip
+`rotation only` or `static`, decides whether the footage can give the focal (enough rotation) or the prior
+is used, and `to_json` writes the result in the `cameras.json` format every effect reads.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -32,6 +36,26 @@ class RotationSolve:
     residual_px: float
     width: int
     height: int
+    verdict: str = "rotation only"  # or "static" (see solve_still_camera)
+    focal_source: str = "solved"  # "solved" (self-calibrated from the rotation), "prior" or "given"
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def span_deg(self) -> float:
+        """The largest rotation between frame 0 and any frame, in degrees."""
+        return max(rotation_angle_deg(R) for R in self.rotations)
+
+    def to_json(self, fps: float) -> dict:
+        """The `cameras.json` document (same layout as `cameras.CameraSolve.to_json`; the "solve" block says
+        how these cameras were found)."""
+        return {
+            "width": int(self.width), "height": int(self.height), "fps": float(fps),
+            "frames": [{"index": i, "K": cam.K.tolist(), "world_to_cam": cam.world_to_cam.tolist(),
+                        "registered": True} for i, cam in enumerate(self.cameras())],
+            "solve": {"verdict": self.verdict, "kind": "rotation", "focal": float(self.focal),
+                      "focal_source": self.focal_source, "rotation_span_deg": round(self.span_deg, 3),
+                      "median_residual_px": round(self.residual_px, 4), "warnings": list(self.warnings)},
+        }
 
     def cameras(self) -> list[Camera]:
         """One pinhole camera per frame, all centres at the world origin (our pixel convention)."""
@@ -100,3 +124,49 @@ def solve_rotation_only(frames: np.ndarray, masks: np.ndarray | None = None, foc
     centre = np.array([w / 2.0, h / 2.0])
     errors = [rotation_residuals(final[b] @ final[a].T, ua, ub, focal, centre) for (a, b), (ua, ub) in matches.items()]
     return RotationSolve(float(focal), final, float(np.median(np.concatenate(errors))), w, h)
+
+
+def rotation_angle_deg(R: np.ndarray) -> float:
+    """Angle (degrees) of a rotation matrix."""
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))))
+
+
+def prior_focal(width: int, fov_deg: float = 60.0) -> float:
+    """Focal (px) of a horizontal field of view across `width` pixels (the paper's prior is 60 degrees)."""
+    return width / 2.0 / float(np.tan(np.radians(fov_deg) / 2.0))
+
+
+# Below this total rotation the focal is not self-calibrated: the prior is used and the solve says so.
+# Chosen on `synth.still_family`'s tune half (benchmarks/bench_still.py): the smallest pan there (2.8 deg)
+# already gives its focal within 1.2 %; hand shake alone (0.3-2 deg) is left to the prior.
+MIN_SELF_CALIBRATION_SPAN_DEG = 2.0
+
+
+def solve_still_camera(frames: np.ndarray, masks: np.ndarray | None = None, focal: float | None = None,
+                       prior_fov_deg: float = 60.0) -> RotationSolve:
+    """Cameras of a clip the parallax solve refused: rotations per frame, one focal, a verdict.
+
+    The rotations are first measured at the given focal or the prior one. A camera whose rotation moves
+    the image centre less than the camera solve's bound for "does not move"
+    (`cameras.SolveOptions.static_displacement_px`) is `static` (its focal cannot come from the footage: the prior, unless given); one
+    that turns more is `rotation only`, and from MIN_SELF_CALIBRATION_SPAN_DEG on its focal is
+    self-calibrated from the rotation (unless given) and the rotations re-measured at it."""
+    from mcfx.cameras import SolveOptions
+
+    frames = np.asarray(frames)
+    w = frames.shape[2]
+    start = focal if focal is not None else prior_focal(w, prior_fov_deg)
+    solve = solve_rotation_only(frames, masks, focal=start)
+    source = "given" if focal is not None else "prior"
+    span = solve.span_deg
+    if np.radians(span) * start < SolveOptions().static_displacement_px:
+        warning = () if focal is not None else (
+            f"the camera stands still (turns {span:.2f} deg): its focal cannot be measured, the "
+            f"{prior_fov_deg:g} deg field-of-view prior ({start:.0f} px) is used; pass --focal or --fov if known",)
+        return replace(solve, verdict="static", focal_source=source, warnings=warning)
+    if focal is None and span >= MIN_SELF_CALIBRATION_SPAN_DEG:
+        return replace(solve_rotation_only(frames, masks), verdict="rotation only", focal_source="solved")
+    warning = () if focal is not None else (
+        f"the camera turns only {span:.1f} deg (< {MIN_SELF_CALIBRATION_SPAN_DEG:g}): too little to measure "
+        f"its focal, the {prior_fov_deg:g} deg field-of-view prior ({start:.0f} px) is used",)
+    return replace(solve, verdict="rotation only", focal_source=source, warnings=warning)

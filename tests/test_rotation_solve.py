@@ -35,3 +35,32 @@ def test_a_generated_pan_gives_its_focal_and_rotations():
     # a given focal is used as it is (a static camera cannot determine one)
     held = solve_rotation_only(clip.frames, clip.person_ids > 0, focal=clip.K[0, 0])
     assert held.focal == clip.K[0, 0]
+
+
+def test_a_tripod_shot_is_static_and_keeps_the_prior_focal():
+    from mcfx.pipeline import rotation_solve_from_json
+    from mcfx.rotation_solve import prior_focal, solve_still_camera
+
+    clip = cached_clip(SceneConfig(n_frames=16, width=256, height=144, seed=1, camera_motion="static"))
+    solve = solve_still_camera(clip.frames, clip.person_ids > 0)
+    assert solve.verdict == "static" and solve.focal_source == "prior" and solve.focal == prior_focal(256)
+    assert solve.span_deg < 0.2 and solve.warnings and "--focal" in solve.warnings[0]
+    given = solve_still_camera(clip.frames, clip.person_ids > 0, focal=clip.K[0, 0])
+    assert given.focal_source == "given" and given.focal == clip.K[0, 0] and not given.warnings
+    # cameras.json round trip: what every effect reads back
+    back = rotation_solve_from_json(solve.to_json(fps=30.0))
+    assert back.verdict == "static" and back.focal == solve.focal
+    np.testing.assert_allclose(back.rotations, solve.rotations, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_a_pan_is_graded_rotation_only_with_a_self_calibrated_focal():
+    from mcfx.rotation_solve import solve_still_camera
+
+    clip = cached_clip(SceneConfig(n_frames=30, width=512, height=288, seed=4, camera_motion="rotation",
+                                   rotation_deg=25, fov_deg=70))
+    solve = solve_still_camera(clip.frames, clip.person_ids > 0)
+    assert solve.verdict == "rotation only" and solve.focal_source == "solved" and not solve.warnings
+    assert abs(solve.focal / clip.K[0, 0] - 1) < 0.03 and 20 < solve.span_deg < 30
+    doc = solve.to_json(fps=30.0)
+    assert doc["solve"]["kind"] == "rotation" and len(doc["frames"]) == 30

@@ -193,3 +193,37 @@ def pan_and_dolly(seed: int = 0, **overrides) -> tuple[SceneConfig, SceneConfig]
     if np.sign(yaw_change(pan)) != np.sign(sweep):  # the pan's direction is drawn at random: turn it round
         pan = replace(pan, rotation_deg=-abs(sweep))
     return pan, dolly
+
+
+def still_family(count: int = 12, base_seed: int = 3000) -> list[FamilyMember]:
+    """Clips whose camera never moves its centre, for the cameras and depth of pans and tripod shots
+    (`mcfx.rotation_solve`, `mcfx.engines.layered`): 60 frames of 512x288, two thirds pans ("rotation",
+    pan angles spread evenly over 2-45 degrees, either way round, hand shake on or off) and one third static
+    cameras; rooms, lenses, walls, people (1-3 walkers, 0-1 frozen, 0.6-1.15 x adult height) and noise
+    drawn as for `camera_family`. Splits alternate within each kind, so "tune" and "report" each hold
+    about half of the pans (and of the angle range) and of the static cameras."""
+    if count < 4:
+        raise ValueError("still_family needs count >= 4 (two of each kind in each split)")
+    rng = np.random.default_rng([base_seed, 91])
+    n_static = max(2, count // 3)
+    n_pan = count - n_static
+    edges = np.linspace(2.0, 45.0, n_pan + 1)
+    angles = [round(float(rng.uniform(lo, hi)) * (1 if rng.uniform() < 0.5 else -1), 1)
+              for lo, hi in zip(edges[:-1], edges[1:])]
+    kinds = ["rotation"] * n_pan + ["static"] * n_static
+    members = []
+    for i, kind in enumerate(kinds):
+        d = dict(n_frames=60, width=512, height=288, fps=30.0, seed=base_seed + i, **_scene_draws(rng))
+        if kind == "rotation":
+            jitter = 0.0 if rng.uniform() < 1 / 3 else 1.0
+            d.update(camera_motion="rotation", camera_travel=0.0, rotation_deg=angles[i], jitter=jitter)
+            motion = f"rotation-{angles[i]:g}deg"
+            split = SPLITS[i % 2]
+        else:
+            d.update(camera_motion="static", camera_travel=0.0, jitter=0.0)
+            motion = "static"
+            split = SPLITS[(i - n_pan + n_pan % 2) % 2]
+        cfg = SceneConfig(**d)
+        name = f"still{i:02d}-{motion}-{cfg.back_wall}-{cfg.room_width:g}x{cfg.room_depth:g}m-fov{cfg.fov_deg:g}"
+        members.append(FamilyMember(name=name, config=cfg, split=split, kind=kind, travel_m=0.0))
+    return members
