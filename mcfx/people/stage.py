@@ -264,3 +264,25 @@ def load_keypoint_maps(ws, radius: float | None = None) -> np.ndarray:
         w, h = ws.working_size
         return np.zeros((ws.n_frames, h, w), np.int32)
     return keypoint_maps_from_json(json.loads(path.read_text()), radius=radius)
+
+
+def load_joints(ws) -> list[list[np.ndarray]]:
+    """Per frame, the (18, 2) joint arrays (NaN where unknown) of the people in keypoints.json ([] when the
+    stage has not run or found no joints)."""
+    path = ws.path / "people" / "keypoints.json"
+    if not path.exists():
+        return [[] for _ in range(ws.n_frames)]
+    doc = json.loads(path.read_text())
+    if doc.get("format") != KEYPOINTS_FORMAT:
+        raise McfxError("keypoints.json is not in the mcfx-keypoints-1 format", "re-run `mcfx people CLIP --force`")
+    out = []
+    for frame in doc["frames"]:
+        people = []
+        for person in frame["people"]:
+            arr = np.full((N_JOINTS, 2), np.nan, np.float32)
+            for j, entry in enumerate(person["joints"]):
+                if entry is not None:
+                    arr[j] = entry[:2]
+            people.append(arr)
+        out.append(people)
+    return out
