@@ -490,13 +490,13 @@ def run_workspace_stage(ws, params: ParallaxParams = ParallaxParams(), n_sources
     cams_json = ws.load_camera_json()["frames"]
     cams = ws.load_cameras()
     cameras = [c if f.get("registered", True) else None for c, f in zip(cams, cams_json)]
-    if all(c is None for c in cameras):
+    if all(c is None for c in cameras) or ws.load_camera_json().get("solve", {}).get("kind") == "rotation":
         from mcfx.errors import NoParallaxError
 
         verdict = ws.load_camera_json().get("solve", {}).get("verdict", "no frame has a solved camera")
         raise NoParallaxError(f"no depth from parallax for this clip: {verdict}",
-                              "depth needs a camera that moves sideways; `mcfx depth` falls back to the "
-                              "single-view network when it is installed")
+                              "depth from parallax needs a camera that moves sideways; `mcfx depth` gives "
+                              "such clips layered depth (or the single-view network's, when it is installed)")
     from mcfx.pairs import pairs_from_json
 
     try:

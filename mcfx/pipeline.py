@@ -101,17 +101,61 @@ def stage_cameras(ws: Workspace, frames: np.ndarray, masks: np.ndarray | None, o
     if stage.done and not options.force:
         progress.message("cameras: cached")
         return cameras.load_solve(ws.path)
+    record = ws.manifest["stages"].get("cameras", {})
+    if record.get("key") == stage.key and "refusal" in record and not options.force:
+        progress.message("cameras: refused before (cached)")
+        raise NoParallaxError(record["refusal"]["problem"], record["refusal"]["hint"])
     stage.begin(force=options.force)
     try:
         solve = cameras.solve_cameras(frames, fps=ws.fps, masks=masks, progress=progress,
                                       options=cameras.SolveOptions(focal_px=focal))
     except NoParallaxError as err:
-        ws.manifest["stages"]["cameras"]["verdict"] = err.problem
+        ws.manifest["stages"]["cameras"].update(verdict=err.problem, refusal={"problem": err.problem,
+                                                                               "hint": err.hint})
         ws.save_manifest()
         raise
     cameras.save_solve(ws.path, solve)
     stage.finish(solve.summary())
     return solve
+
+
+def stage_still_cameras(ws: Workspace, frames: np.ndarray, options: DepthOptions, progress: Progress):
+    """Cameras of a clip the parallax solve refused (a pan or a tripod shot) -> cameras.json with the verdict
+    `rotation only` or `static` (`rotation_solve.solve_still_camera`). Returns the RotationSolve."""
+    from mcfx import rotation_solve
+
+    focal = known_focal(options, ws.source_size, ws.working_size)
+    params = {"version": 1, "focal_px": None if focal is None else round(focal, 3)}
+    stage = ws.stage("cameras_still", params, depends_on=["people_initial"], outputs=["cameras.json"])
+    if stage.done and not options.force and (ws.path / "cameras.json").exists():
+        progress.message("cameras (rotation only): cached")
+        return rotation_solve_from_json(ws.load_camera_json())
+    stage.begin(force=options.force)
+    masks = np.stack([ws.load_people_mask(i) for i in range(ws.n_frames)])
+    with progress.stage("cameras: rotation solve", total=1) as tick:
+        solve = rotation_solve.solve_still_camera(np.asarray(frames), masks if masks.any() else None, focal=focal)
+        tick.advance()
+    atomic_write_json(ws.path / "cameras.json", solve.to_json(ws.fps))
+    stage.finish({"verdict": solve.verdict, "focal_px": solve.focal, "focal_source": solve.focal_source,
+                  "rotation_span_deg": round(solve.span_deg, 3), "warnings": list(solve.warnings)})
+    return solve
+
+
+def rotation_solve_from_json(doc: dict):
+    """The RotationSolve written by `stage_still_cameras` (cameras.json of a pan or tripod shot)."""
+    from mcfx.rotation_solve import RotationSolve
+
+    solve = doc.get("solve", {})
+    frames = sorted(doc["frames"], key=lambda f: int(f["index"]))
+    rotations = np.array([np.asarray(f["world_to_cam"], float)[:3, :3] for f in frames])
+    return RotationSolve(float(solve["focal"]), rotations, float(solve.get("median_residual_px", 0.0)),
+                         int(doc["width"]), int(doc["height"]), solve.get("verdict", "rotation only"),
+                         solve.get("focal_source", "solved"), tuple(solve.get("warnings", ())))
+
+
+def still_verdict(doc: dict) -> bool:
+    """Does this cameras.json come from the rotation solve (a pan or a tripod shot, no translation)?"""
+    return doc.get("solve", {}).get("kind") == "rotation"
 
 
 def known_focal(options: DepthOptions, source_size: tuple[int, int], working_size: tuple[int, int]) -> float | None:
@@ -182,9 +226,10 @@ def solve_and_pair(ws: Workspace, options: DepthOptions, progress: Progress):
 def with_fallback_hint(err: NoParallaxError) -> NoParallaxError:
     """The camera solve's refusal plus what still works on such a clip (one place for both commands)."""
     return NoParallaxError(err.problem, (err.hint + "; " if err.hint else "") +
-                           "`mcfx remove-people` works on such clips as they are, and `mcfx depth` gives them depth "
-                           "from the single-view network once its checkpoint is installed: "
-                           "mcfx weights install best_depth_Ours_Bilinear_inc_3_net_G.pth")
+                           "`mcfx depth` without --engine geometric gives such clips approximate layered depth "
+                           "(or the single-view network's, once its checkpoint is installed: "
+                           "mcfx weights install best_depth_Ours_Bilinear_inc_3_net_G.pth), and every effect "
+                           "works on them")
 
 
 def run_cameras(clip: str | Path, out: str | Path | None = None, options: DepthOptions = DepthOptions(),
@@ -337,8 +382,9 @@ def stage_exports(ws: Workspace, kinds: Sequence[str], progress: Progress) -> di
 # ------------------------------------------------------------------------------------------ engines
 
 
-def choose_engine(options: DepthOptions, have_parallax: bool):
-    """The depth engine and the parameters that identify its results (for the cache key).
+def choose_engine(options: DepthOptions):
+    """The depth engine of a clip with parallax and the parameters that identify its results (for the
+    cache key); `still_engine` for the others.
 
     Engines get a silent progress reporter: the depth stage itself shows per-frame progress.
     """
@@ -346,17 +392,6 @@ def choose_engine(options: DepthOptions, have_parallax: bool):
 
     progress = Progress(quiet=True)
     wanted = options.engine
-    if not have_parallax:
-        path = options.weights or checkpoints.find_installed(3)
-        if path is None:
-            raise NoParallaxError(
-                "the camera does not translate enough for depth from motion parallax",
-                "film with a moving camera, or install the single-view checkpoint: "
-                "mcfx weights install best_depth_Ours_Bilinear_inc_3_net_G.pth")
-        from mcfx.engines.mannequin import MannequinEngine
-
-        engine = MannequinEngine(path, num_input=3, poses_known=False, progress=progress)
-        return engine, {"engine": "mannequin", "channels": 3, "weights": _weights_id(path), "parallax": False}
     path = options.weights
     if path is None and wanted in ("auto", "mannequin"):
         path = checkpoints.find_installed(7) or checkpoints.find_installed(6)
@@ -373,6 +408,37 @@ def choose_engine(options: DepthOptions, have_parallax: bool):
     params = GeometricParams()
     return GeometricEngine(params, progress=progress), {"engine": "geometric", "params": asdict(params),
                                                           "floor": "per clip"}
+
+
+def single_view_weights(options: DepthOptions):
+    """The single-view (inc_3) checkpoint to use on a clip without parallax, or None (then: layered)."""
+    from mcfx.engines import checkpoints
+
+    if options.engine not in ("auto", "mannequin"):
+        return None
+    return options.weights or checkpoints.find_installed(3)
+
+
+def still_engine(ws: Workspace, options: DepthOptions, people: np.ndarray, cams: Sequence[Camera]):
+    """The engine for a clip without parallax: the paper's single-view network when its checkpoint is
+    installed (its first choice), else the layered engine planned over the whole clip's people."""
+    path = single_view_weights(options)
+    if path is not None:
+        from mcfx.engines.mannequin import MannequinEngine
+
+        engine = MannequinEngine(path, num_input=3, poses_known=False, progress=Progress(quiet=True))
+        return engine, {"engine": "mannequin", "channels": 3, "weights": _weights_id(path), "parallax": False}
+    if options.engine == "mannequin":
+        raise McfxError("the camera does not translate, and the single-view checkpoint of the paper's network "
+                        "is not installed", "mcfx weights install best_depth_Ours_Bilinear_inc_3_net_G.pth, or "
+                        "use --engine auto for the layered engine")
+    from mcfx.engines.layered import LayeredEngine, LayeredParams, plan_layers
+    from mcfx.people.stage import load_joints
+
+    params = LayeredParams()
+    plan = plan_layers(people, cams, load_joints(ws), params)
+    return LayeredEngine(plan, params), {"engine": "layered", "params": asdict(params),
+                                         "ground": plan.ground_source}
 
 
 def _weights_id(path) -> dict:
@@ -395,7 +461,10 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
               progress: Progress | None = None) -> DepthSummary:
     """Dense depth for every frame of `clip` into its workspace (`depth/%05d.npy`); returns a summary.
 
-    Raises NoParallaxError when the camera barely moves and no single-view checkpoint is installed.
+    A clip the parallax solve refuses (a pan or a tripod shot) gets cameras from the rotation solve
+    (verdict `rotation only` / `static`) and depth from the single-view network when its checkpoint is
+    installed, else from the layered engine (approximate; labelled `layered-approximate`). With
+    `engine="geometric"` (parallax depth only) such a clip raises NoParallaxError instead.
     """
     from mcfx import parallax
     from mcfx.engines import checkpoints
@@ -410,18 +479,26 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
         verdict = "solved"
         camera_warnings: list[str] = []
         have_parallax = True
+        still = None
         try:
             solve, _ = solve_and_pair(ws, options, progress)
             if solve.diagnostics is not None:
                 verdict, camera_warnings = solve.diagnostics.verdict, list(solve.diagnostics.warnings)
         except NoParallaxError as err:
-            if options.weights is None and checkpoints.find_installed(3) is None:
+            if options.engine == "geometric":  # parallax depth only, as asked
                 raise with_fallback_hint(err) from None
-            verdict = f"no parallax: {err.problem}"
-            progress.message(f"cameras: {err.problem}; using the single-view network instead")
             have_parallax = False
             solve = None
-        engine, engine_params = choose_engine(options, have_parallax)
+            try:
+                still = stage_still_cameras(ws, frames, options, progress)
+                verdict, camera_warnings = still.verdict, list(still.warnings)
+            except McfxError as still_err:  # e.g. frames that cannot be matched: one assumed fixed pose
+                verdict = f"static (assumed: {still_err.problem})"
+            progress.message(f"cameras: {err.problem}; solved as {verdict}, depth from "
+                             + ("the single-view network" if single_view_weights(options) else
+                                "the layered engine (approximate: people on a ground plane before a backdrop)"))
+        if have_parallax:
+            engine, engine_params = choose_engine(options)
         # The geometric engine fits one floor for the clip from a sample of frames (SfM points seen there,
         # else D_pp; stage_depth). A floor from all SfM points at once (weight_free.floor_from_points) was
         # tried and made people's depth worse on the small synthetic clip (median error 22% -> 37%).
@@ -432,6 +509,9 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
             progress.timings["parallax"] = time.perf_counter() - t0
             cams = solve.cameras
             sparse_of = lambda i: solve.points3d[solve.observed(i)]  # noqa: E731
+        elif still is not None:
+            cams = still.cameras()
+            sparse_of = lambda i: np.zeros((0, 3))  # noqa: E731
         else:
             w, h = ws.working_size
             cams = static_cameras(w, h, ws.n_frames)
@@ -439,9 +519,11 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
             if not stage.done:
                 stage.begin()
                 atomic_write_json(ws.path / "cameras.json", {
-                    "width": w, "height": h, "fps": ws.fps, "solve": {"verdict": verdict},
-                    "frames": [{"index": i, "K": c.K, "world_to_cam": c.world_to_cam, "registered": False}
-                               for i, c in enumerate(cams)]})
+                    "width": w, "height": h, "fps": ws.fps,
+                    "solve": {"verdict": verdict, "kind": "rotation", "focal": float(cams[0].K[0, 0]),
+                              "focal_source": "prior"},
+                    "frames": [{"index": i, "K": c.K.tolist(), "world_to_cam": c.world_to_cam.tolist(),
+                                "registered": False} for i, c in enumerate(cams)]})
                 stage.finish({"verdict": verdict})
             sparse_of = lambda i: np.zeros((0, 3))  # noqa: E731
         people = stage_people(ws, options, progress, with_motion=have_parallax, stage_name="people")
@@ -449,26 +531,30 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
             w, h = ws.working_size
             people = np.zeros((ws.n_frames, h, w), bool)
         keypoints = load_keypoint_maps(ws)
+        if not have_parallax:
+            engine, engine_params = still_engine(ws, options, people, cams)
         t0 = time.perf_counter()
-        # without a camera solve the poses are placeholders: nothing to fuse over time with
+        # without translation the static scene's depth is not measured: nothing to fuse over time
         stage_depth(ws, frames, cams, people, keypoints, sparse_of, engine, engine_params, options, progress,
                     temporal_window=options.temporal_window if have_parallax else 0)
         progress.timings["depth"] = time.perf_counter() - t0
         engine_name = engine_params["engine"] + (f"-inc{engine_params['channels']}"
                                                  if engine_params["engine"] == "mannequin" else "")
+        if engine_name == "layered":
+            engine_name = "layered-approximate"
         ws.manifest["frames_by_engine"] = {engine_name: list(range(ws.n_frames))}
         ws.save_manifest()
         written = stage_exports(ws, options.exports, progress)
         depths = [ws.load_depth(i) for i in range(ws.n_frames)]
         consistency = None
-        if have_parallax:
+        if have_parallax or still is not None:
             static = [~m for m in people]
             consistency = temporal_consistency(depths, cams, static, gap=1)
         coverage = ws.manifest["stages"].get("parallax", {}).get("summary", {}).get("coverage")
         summary = DepthSummary(
             workspace=str(ws.path), frames=ws.n_frames, working_size=ws.working_size, engine=engine_name,
             verdict=verdict, frames_by_engine={engine_name: ws.n_frames}, camera_warnings=camera_warnings,
-            registered=int(solve.registered.sum()) if solve is not None else 0,
+            registered=int(solve.registered.sum()) if solve is not None else (ws.n_frames if still else 0),
             focal_px=float(cams[0].K[0, 0]), parallax_coverage=coverage,
             temporal_consistency=consistency,
             timings_s={k: round(v, 2) for k, v in progress.timings.items()} | {

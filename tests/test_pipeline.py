@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -108,17 +109,40 @@ def test_cli_json_summary(depth_run):
     assert doc["frames"] == 24 and doc["engine"] == "geometric" and doc["registered"] == 24
 
 
-def test_static_camera_says_no_parallax(tmp_path, monkeypatch):
+def test_static_camera_gets_layered_depth_unless_parallax_depth_is_asked_for(tmp_path, monkeypatch):
+    """A tripod shot: `mcfx depth` solves it as `static` and gives it the layered engine's depth (people in
+    front of what is behind them), labelled approximate; `--engine geometric` keeps the refusal."""
     monkeypatch.setenv("MCFX_HOME", str(tmp_path / "home"))  # no single-view checkpoint installed
     clip = generate_clip(SceneConfig(n_frames=16, width=256, height=144, seed=1, camera_motion="static"))
     video = tmp_path / "static.mp4"
     clip.write_video(video)
     with pytest.raises(NoParallaxError):
-        run_depth(video, tmp_path / "ws", DepthOptions())
-    result = CliRunner().invoke(main, ["depth", str(video), "-o", str(tmp_path / "ws"), "--quiet"])
+        run_depth(video, tmp_path / "ws", DepthOptions(engine="geometric"))
+    result = CliRunner().invoke(main, ["depth", str(video), "-o", str(tmp_path / "ws"), "--quiet",
+                                       "--engine", "geometric"])
     assert result.exit_code == 3
     assert "moving camera" in result.stderr or "parallax" in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
+
+    result = CliRunner().invoke(main, ["depth", str(video), "-o", str(tmp_path / "ws"), "--json"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)
+    assert summary["engine"] == "layered-approximate" and summary["verdict"] == "static"
+    assert "approximate" in result.stderr
+    manifest = json.loads((tmp_path / "ws" / "manifest.json").read_text())
+    assert manifest["frames_by_engine"] == {"layered-approximate": list(range(16))}
+    cameras = json.loads((tmp_path / "ws" / "cameras.json").read_text())
+    assert cameras["solve"]["verdict"] == "static" and cameras["solve"]["focal_source"] == "prior"
+    depth = np.stack([np.load(tmp_path / "ws" / "depth" / f"{i:05d}.npy") for i in range(16)])
+    people = np.stack([cv2.imread(str(tmp_path / "ws" / "people" / f"{i:05d}.png"), cv2.IMREAD_GRAYSCALE) > 127
+                       for i in range(16)])
+    assert depth.min() > 0 and np.isfinite(depth).all()
+    # wherever the detector found a person, that person is in front of the scene seen around them
+    if people.any():
+        truth = clip.person_ids > 0
+        found = people & truth
+        nearer = [np.median(depth[i][found[i]]) < np.median(depth[i][~truth[i]]) for i in range(16) if found[i].sum() > 50]
+        assert nearer and np.mean(nearer) >= 0.9, nearer
 
 
 def test_depth_without_the_person_detector(small_synth_clip, tmp_path, monkeypatch):
@@ -153,10 +177,11 @@ def test_static_camera_falls_back_to_the_single_view_network(tmp_path, monkeypat
     clip.write_video(video)
     summary = run_depth(video, tmp_path / "ws", DepthOptions(learned_people=False))
     manifest = json.loads((tmp_path / "ws" / "manifest.json").read_text())
-    assert summary.engine == "mannequin-inc3" and summary.verdict.startswith("no parallax")
+    assert summary.engine == "mannequin-inc3" and summary.verdict == "static"
     assert manifest["frames_by_engine"] == {"mannequin-inc3": list(range(8))}
     cameras = json.loads((tmp_path / "ws" / "cameras.json").read_text())
-    assert not any(f["registered"] for f in cameras["frames"])
+    assert cameras["solve"]["kind"] == "rotation"
+    assert np.allclose([f["world_to_cam"] for f in cameras["frames"]], np.eye(4), atol=1e-2)
     depth = np.stack([np.load(tmp_path / "ws" / "depth" / f"{i:05d}.npy") for i in range(8)])
     assert depth.shape == (8, 80, 128) and np.isfinite(depth).all() and depth.min() > 0
     # each frame's scale is chained to its neighbours: the median depth must not jump between frames

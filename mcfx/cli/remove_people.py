@@ -77,23 +77,6 @@ def workspace_sequences(ws):
     return cams, depths, masks
 
 
-def rotation_workspace(clip: str, workspace: str | None, fps: float | None, progress):
-    """For a clip whose camera only pans or stands still (`mcfx depth` refused it for lack of parallax):
-    its workspace (person masks from the people pass that ran before the camera solve) and the camera's
-    focal and rotations (`mcfx.rotation_solve`) at working resolution."""
-    from mcfx.rotation_solve import solve_rotation_only
-    from mcfx.workspace import MANIFEST, Workspace
-
-    path = Path(clip)
-    ws = Workspace.existing(path) if path.is_dir() and (path / MANIFEST).exists() else \
-        Workspace.open(path, workspace, fps=fps)
-    with progress.stage("cameras: rotation solve", total=1) as tick:
-        masks = np.stack([ws.load_people_mask(i) for i in range(ws.n_frames)])
-        solve = solve_rotation_only(ws.frames(), masks if masks.any() else None)
-        tick.advance()
-    return ws, solve
-
-
 # -- the command --------------------------------------------------------------------------------------
 
 @click.command("remove-people")
@@ -119,12 +102,12 @@ def remove_people_command(clip, output, workspace, fps, window, max_sources, dil
                           overwrite, quiet, as_json):
     """Remove the people of CLIP; holes are filled with what other frames saw behind them.
 
-    A camera that only pans or stands still gives no depth; its holes are then filled through the
-    homographies between frames (`mcfx.effects.plate_rotation`), which need none."""
+    A camera that only pans or stands still (the camera verdict `rotation only` / `static`) has its holes
+    filled through the homographies between frames (`mcfx.effects.plate_rotation`), which need no depth."""
     from mcfx.effects.plate_rotation import RotationPlateParams, remove_people_rotation
     from mcfx.effects.remove_people import INPAINTED, RemovePeopleParams, any_people, remove_people
-    from mcfx.errors import NoParallaxError
     from mcfx.geometry import scale_intrinsics
+    from mcfx.pipeline import rotation_solve_from_json, still_verdict
     from mcfx.render import Renderer, create_context
     from mcfx.video import VideoWriter
     from mcfx.workspace import atomic_write_image, atomic_write_json
@@ -135,16 +118,18 @@ def remove_people_command(clip, output, workspace, fps, window, max_sources, dil
     if export is not None and export.exists() and any(export.iterdir()) and not overwrite:
         raise McfxError(f"export folder {export} is not empty", "pass --overwrite or choose another --export")
     pan = None
-    try:
-        ws = open_effect_workspace(clip, workspace, fps, progress)
-        cams, depths, masks = workspace_sequences(ws)
-    except NoParallaxError as err:
-        progress.message(f"remove-people: {err.problem}; filling from other frames through the homographies "
-                         "of the camera's rotation instead")
-        ws, pan = rotation_workspace(clip, workspace, fps, progress)
+    ws = open_effect_workspace(clip, workspace, fps, progress)
+    doc = ws.load_camera_json()
+    if still_verdict(doc):
+        # a pan or a tripod shot: other frames map onto each frame exactly by homographies, no depth needed
+        pan = rotation_solve_from_json(doc)
+        progress.message(f"remove-people: the camera's verdict is {pan.verdict!r}; filling from other frames "
+                         "through the homographies of its rotation")
         from mcfx.effects import LazySequence
 
         masks = LazySequence(ws.n_frames, ws.load_people_mask, cache=16)
+    else:
+        cams, depths, masks = workspace_sequences(ws)
     if not any_people(masks):
         if not allow_empty:
             raise McfxError(f"no people were found in {clip}",
