@@ -46,7 +46,7 @@ def test_ground_and_horizon_come_from_people_of_typical_height():
             sightings.append(Sighting(i, len(sightings) + 1, vh, vf, uf, uh, True, True))
     up0 = -np.mean([c.world_to_cam[:3, :3].T @ np.array([0, 1.0, 0]) for c in cams], axis=0)
     up0 /= np.linalg.norm(up0)
-    up, hc = fit_ground(sightings, cams, height, up0, prior_weight=0.05)
+    up, hc = fit_ground(sightings, cams, height, up0, prior_weight=0.3)
     assert abs(hc / cam_h - 1) < 0.02, hc
     true_up = np.array([0, -1.0, 0])
     assert np.degrees(np.arccos(up0 @ true_up)) > 5  # the cameras' mean up is pitched with them

@@ -58,8 +58,9 @@ def test_a_static_camera_fills_from_frames_where_the_background_was_seen():
 
 @pytest.mark.slow
 def test_remove_people_command_on_a_pan_fills_through_homographies(tmp_path, monkeypatch):
-    """`mcfx depth` refuses a pan (no parallax, no single-view checkpoint installed); `mcfx remove-people`
-    still removes the people, from the other frames through the rotation's homographies."""
+    """A pan (no parallax, no single-view checkpoint installed): `mcfx remove-people` runs `mcfx depth`,
+    which solves the camera as `rotation only`, and fills from the other frames through the rotation's
+    homographies, not through the layered depth."""
     import json
 
     from click.testing import CliRunner
@@ -79,6 +80,8 @@ def test_remove_people_command_on_a_pan_fills_through_homographies(tmp_path, mon
     assert res.exit_code == 0, res.output
     summary = json.loads(res.stdout)
     assert summary["fill"].startswith("homographies") and summary["frames"] == pan.n_frames
+    cameras = json.loads((video.parent / "pan.mcfx" / "cameras.json").read_text())
+    assert cameras["solve"]["verdict"] == "rotation only"
     assert summary["filled_from_frames"] > 0.95
     frames = np.stack(list(read_frames(out)))
     people = pan.person_ids > 0

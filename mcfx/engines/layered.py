@@ -9,16 +9,17 @@ their feet touch the ground. This engine therefore
    through the clip (`people.tracking.assign_tracks`);
 2. fits the ground plane and the horizon, once for the clip, in the rotation solve's world frame (every
    centre at the origin): the ground normal ("up") starts at the cameras' mean image-up and the camera
-   height at the median implied by the full-body sightings, then both are refined so that every sighting's
-   head, PERSON_HEIGHT_M above its ground contact, projects onto its head pixel (robust least squares; a
-   weak prior keeps up near the cameras' up when the sightings do not determine it);
+   height at the median implied by the full-body sightings, then both are refined (up only by a pitch about
+   the cameras' right axis) so that every sighting's head, PERSON_HEIGHT_M above its ground contact,
+   projects onto its head pixel (robust least squares; a weak prior keeps up near the cameras' up when the
+   sightings do not determine it);
 3. gives every sighting a distance: where its feet meet the ground, averaged (in log) with the distance
    its pixel height implies when the whole body is in view; from the torso (neck to hips, with keypoints)
    when the feet or the head are cut off; otherwise where the head would be if the person stood at typical
    height. Each track's distances are smoothed over time (running median, then a Gaussian), so a person's
    depth has no jumps and frames without a good sighting take the track's neighbouring values;
-4. renders each frame: the ground plane below the horizon, a backdrop (a sphere round the camera,
-   BACKDROP_FACTOR beyond the farthest person) elsewhere, every person an upright plane facing the camera
+4. renders each frame: the ground plane below the horizon, a backdrop (a vertical cylinder round the
+   camera, BACKDROP_FACTOR beyond the farthest person) elsewhere, every person an upright plane facing the camera
    through their ground contact, then the same edge-aware WLS as the geometric engine
    (`weight_free.wls_complete`, links cut across person boundaries), so depth edges sit on the masks.
 
@@ -48,6 +49,8 @@ TORSO_FRACTION = 0.30  # neck (mid-shoulders) to mid-hip over body height, stand
 HIP_FRACTION = 0.53  # hip height over body height
 DEFAULT_CAMERA_HEIGHT_M = 1.5  # hand-held or tripod at chest/eye height, when no full-body person is seen
 BACKDROP_FACTOR = 1.5  # backdrop distance over the farthest person's (90th percentile) distance
+MAX_PITCH_DEG = 15.0  # how far the fitted ground normal may turn from the cameras' mean up
+ROBUST_PX = 3.0  # head-pixel residual (px) beyond which a sighting counts less (soft L1)
 
 
 @dataclass(frozen=True)
@@ -59,7 +62,7 @@ class LayeredParams:
     min_person_fraction: float = 4e-4  # smallest person instance, fraction of the frame's pixels
     median_frames: int = 7  # running median over a track's distances (frames)
     smooth_sigma_frames: float = 3.0  # then a Gaussian of this width
-    up_prior_px: float = 0.05  # weight of the "up stays the cameras' up" prior, relative to one sighting
+    up_prior: float = 0.3  # px of prior residual per radian of pitch per px of focal ("up stays the cameras' up")
     person_weight: float = 4.0  # WLS data weight on people
     scene_weight: float = 0.5  # WLS data weight of the ground plane / backdrop
     smoothness: float = 1.0
@@ -113,7 +116,8 @@ def _sighting(frame: int, label: int, comp: np.ndarray, offset: tuple[int, int],
     for j in joints:  # the keypoint set whose mid-hip falls on this instance
         neck = j[JOINT_INDEX["neck"]]
         hips = j[[JOINT_INDEX["right_hip"], JOINT_INDEX["left_hip"]]]
-        if not (np.isfinite(neck).all() and np.isfinite(hips).all()):
+        hips = hips[np.isfinite(hips).all(axis=1)]  # side-on, one hip hides the other: use the one seen
+        if not (np.isfinite(neck).all() and len(hips)):
             continue
         mid = hips.mean(axis=0)
         r, c = int(round(mid[1])) - offset[0], int(round(mid[0])) - offset[1]
@@ -161,19 +165,20 @@ def fit_ground(sightings: Sequence[Sighting], cameras: Sequence[Camera], height:
     heads = np.array([(s.u_head, s.top) for s in full])
     Ks = np.array([cameras[s.frame].K for s in full])
     Rs = np.array([cameras[s.frame].world_to_cam[:3, :3] for s in full])
-    # a tangent basis at up0 for the two degrees of freedom of up
-    a = np.cross(up0, [1.0, 0, 0] if abs(up0[0]) < 0.9 else [0, 1.0, 0])
-    a /= np.linalg.norm(a)
-    b = np.cross(up0, a)
+    # up turns about the cameras' mean right axis only (a pitch): a walker's head and feet pixels say little
+    # about roll, which hand-held and tripod footage keeps small anyway
+    right = np.mean([R.T @ np.array([1.0, 0, 0]) for R in Rs], axis=0)
+    right -= (right @ up0) * up0
+    right /= np.linalg.norm(right)
     f = float(np.median(Ks[:, 0, 0]))
 
     def up_of(x):
-        u = up0 + x[0] * a + x[1] * b
-        return u / np.linalg.norm(u)
+        c, s_ = np.cos(x[0]), np.sin(x[0])
+        return c * up0 + s_ * np.cross(right, up0)
 
     def residuals(x):
         up = up_of(x)
-        hc = np.exp(x[2])
+        hc = np.exp(x[1])
         up_c = Rs @ up  # (S, 3)
         rf = np.stack([(feet[:, 0] - Ks[:, 0, 2]) / Ks[:, 0, 0], (feet[:, 1] - Ks[:, 1, 2]) / Ks[:, 1, 1],
                        np.ones(len(full))], axis=1)
@@ -183,11 +188,17 @@ def fit_ground(sightings: Sequence[Sighting], cameras: Sequence[Camera], height:
         z = np.maximum(head[:, 2], 1e-3)
         proj = np.stack([Ks[:, 0, 0] * head[:, 0] / z + Ks[:, 0, 2], Ks[:, 1, 1] * head[:, 1] / z + Ks[:, 1, 2]], 1)
         res = (proj - heads).ravel()
-        prior = prior_weight * f * np.sqrt(len(full)) * x[:2]
-        return np.concatenate([res, prior])
+        # robust (soft-L1) on the sightings, quadratic on the prior: so the prior holds where they say little
+        robust = np.sign(res) * ROBUST_PX * np.sqrt(2 * (np.sqrt(1 + (res / ROBUST_PX) ** 2) - 1))
+        return np.concatenate([robust, [prior_weight * f * x[0]]])
 
-    fit = least_squares(residuals, np.array([0.0, 0.0, np.log(h0)]), loss="soft_l1", f_scale=3.0)
-    return up_of(fit.x), float(np.exp(fit.x[2]))
+    # pitch kept within MAX_PITCH_DEG of the cameras' up: a single walker at one distance trades pitch for
+    # camera height almost freely
+    lim = np.radians(MAX_PITCH_DEG)
+    lo, hi = np.log(0.2 * height), np.log(3.0 * height)
+    fit = least_squares(residuals, np.array([0.0, float(np.clip(np.log(h0), lo + 1e-6, hi - 1e-6))]),
+                        bounds=([-lim, lo], [lim, hi]))
+    return up_of(fit.x), float(np.exp(fit.x[1]))
 
 
 def _distance_of(s: Sighting, cam: Camera, up_c: np.ndarray, camera_height: float, height: float
@@ -277,7 +288,7 @@ def plan_layers(masks: np.ndarray, cameras: Sequence[Camera], joints: Sequence[S
     downs = np.array([c.world_to_cam[:3, :3].T @ np.array([0.0, 1.0, 0.0]) for c in cameras])
     up0 = -downs.mean(axis=0)
     up0 /= np.linalg.norm(up0)
-    ground = fit_ground(sightings, cameras, height, up0, params.up_prior_px)
+    ground = fit_ground(sightings, cameras, height, up0, params.up_prior)
     if ground is None:
         up, hc, source = up0, DEFAULT_CAMERA_HEIGHT_M, "prior"
     else:
@@ -307,7 +318,7 @@ def plan_layers(masks: np.ndarray, cameras: Sequence[Camera], joints: Sequence[S
 
 
 def scene_depth(camera: Camera, plan: LayerPlan, shape: tuple[int, int]) -> np.ndarray:
-    """(H, W) depth of the layers behind people: the ground plane, and the backdrop sphere beyond it."""
+    """(H, W) depth of the layers behind people: the ground plane, and the backdrop beyond it."""
     h, w = shape
     v, u = np.mgrid[0:h, 0:w].astype(np.float64)
     r = _rays(camera.K, u, v)
@@ -315,7 +326,10 @@ def scene_depth(camera: Camera, plan: LayerPlan, shape: tuple[int, int]) -> np.n
     den = r @ up_c
     with np.errstate(divide="ignore", invalid="ignore"):
         z_ground = np.where(den < -1e-9, -plan.camera_height / den, np.inf)
-    z_back = plan.backdrop / np.linalg.norm(r, axis=-1)
+    # the backdrop: a vertical cylinder round the camera (walls all round at one distance, standing on the
+    # ground), so it meets the ground on a level line and keeps its depth as the camera pans
+    horizontal = r - (r @ up_c)[..., None] * up_c
+    z_back = plan.backdrop / np.maximum(np.linalg.norm(horizontal, axis=-1), 1e-6)
     return np.minimum(z_ground, z_back)
 
 
