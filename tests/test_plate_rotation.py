@@ -88,3 +88,24 @@ def test_remove_people_command_on_a_pan_fills_through_homographies(tmp_path, mon
     before = np.abs(pan.frames.astype(int) - pan.background.astype(int))[people].mean()
     after = np.abs(frames.astype(int) - pan.background.astype(int))[people].mean()
     assert after < 0.35 * before, (before, after)  # the people are gone (what BlazePose misses stays)
+
+
+def test_a_person_no_frame_saw_behind_is_left_in_place_not_smeared():
+    """A tripod shot with a frozen person: the walkers are filled from other frames, the frozen person (whose
+    background no frame saw) is kept as filmed unless inpainting is asked for."""
+    from mcfx.effects.remove_people import INPAINTED, KEPT, keep_unseen_people
+
+    clip = cached_clip(SceneConfig(n_frames=16, width=256, height=144, seed=1, camera_motion="static",
+                                   static_people=1))
+    ids = clip.person_ids
+    frozen = ids[8] == clip.config.n_people + 1
+    assert frozen.sum() > 100 and not clip.person_moving[-1]
+    rotations = np.repeat(np.eye(3)[None], len(clip.frames), axis=0)
+    raw = next(remove_people_rotation(clip.frames, ids > 0, clip.K, rotations, indices=[8]))
+    assert (raw.fill_source[frozen] == INPAINTED).mean() > 0.9  # nothing saw behind them
+    kept = keep_unseen_people(raw, clip.frames[8])
+    unseen = frozen & (raw.fill_source == INPAINTED)
+    assert (kept.fill_source[unseen] == KEPT).all() and (kept.image[unseen] == clip.frames[8][unseen]).all()
+    walkers = (ids[8] > 0) & (ids[8] <= clip.config.n_people) & (raw.fill_source >= 0)
+    assert walkers.sum() > 100 and (kept.fill_source[walkers] >= 0).all()
+    assert kept.kept >= unseen.sum() and kept.filled_from_frames == raw.filled_from_frames

@@ -93,19 +93,24 @@ def workspace_sequences(ws):
               help="Grow the person masks by this many pixels (masks miss hair, edges, shadows).")
 @click.option("--export", "export_dir", type=click.Path(path_type=str), default=None,
               help="Also write the clean-plate frames (clean/%05d.png) and fill-source maps (fill/%05d.png, "
-                   "uint16: 0 kept, 65535 inpainted, else 1 + source frame) to this folder.")
+                   "uint16: 0 not a hole, 65535 inpainted, 65534 person left in place, else 1 + source frame) "
+                   "to this folder.")
 @click.option("--allow-empty", is_flag=True, help="When no people are found, copy the clip unchanged instead of failing.")
+@click.option("--inpaint-unseen", is_flag=True,
+              help="Also remove people whose background no other frame saw (inpainted, so smeared); by default "
+                   "they are left in place with a warning.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing output.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress on stderr.")
 @click.option("--json", "as_json", is_flag=True, help="Print a machine-readable summary on stdout.")
 def remove_people_command(clip, output, workspace, fps, window, max_sources, dilate, export_dir, allow_empty,
-                          overwrite, quiet, as_json):
+                          inpaint_unseen, overwrite, quiet, as_json):
     """Remove the people of CLIP; holes are filled with what other frames saw behind them.
 
     A camera that only pans or stands still (the camera verdict `rotation only` / `static`) has its holes
     filled through the homographies between frames (`mcfx.effects.plate_rotation`), which need no depth."""
     from mcfx.effects.plate_rotation import RotationPlateParams, remove_people_rotation
-    from mcfx.effects.remove_people import INPAINTED, RemovePeopleParams, any_people, remove_people
+    from mcfx.effects.remove_people import (INPAINTED, KEPT, RemovePeopleParams, any_people, keep_unseen_people,
+                                            remove_people)
     from mcfx.geometry import scale_intrinsics
     from mcfx.pipeline import rotation_solve_from_json, still_verdict
     from mcfx.render import Renderer, create_context
@@ -158,12 +163,16 @@ def remove_people_command(clip, output, workspace, fps, window, max_sources, dil
                                      ws.n_frames, progress)
         with VideoWriter(out, ws.fps, ws.source_size, audio_from=ws.source_path) as writer:
             for res in results:
+                if not inpaint_unseen:
+                    res = keep_unseen_people(res, np.asarray(frames[res.index]))
                 writer.write(res.image)
                 per_frame.append({"index": res.index, "hole_pixels": res.hole_pixels,
-                                  "filled_from_frames": res.filled_from_frames, "sources": list(res.sources)})
+                                  "filled_from_frames": res.filled_from_frames, "inpainted": res.inpainted,
+                                  "kept": res.kept, "sources": list(res.sources)})
                 if export is not None:
                     atomic_write_image(export / "clean" / f"{res.index:05d}.png", res.image)
-                    fill = np.where(res.fill_source == INPAINTED, 65535, res.fill_source + 1).astype(np.uint16)
+                    fill = np.select([res.fill_source == INPAINTED, res.fill_source == KEPT],
+                                     [65535, 65534], res.fill_source + 1).astype(np.uint16)
                     atomic_write_image(export / "fill" / f"{res.index:05d}.png", fill)
     finally:
         if renderer is not None:
@@ -171,8 +180,16 @@ def remove_people_command(clip, output, workspace, fps, window, max_sources, dil
         shutil.rmtree(tmp, ignore_errors=True)
     hole = sum(f["hole_pixels"] for f in per_frame)
     from_frames = sum(f["filled_from_frames"] for f in per_frame)
+    inpainted = sum(f["inpainted"] for f in per_frame)
+    kept = sum(f["kept"] for f in per_frame)
+    kept_frames = [f["index"] for f in per_frame if f["kept"]]
     summary = {"output": str(out), "frames": len(per_frame), "hole_pixels": hole,
                "filled_from_frames": from_frames / hole if hole else 1.0,
+               "inpainted": inpainted / hole if hole else 0.0, "kept": kept / hole if hole else 0.0,
+               "frames_with_people_kept": len(kept_frames),
+               "warnings": [f"in {len(kept_frames)} frames (first: {kept_frames[0]}) people were left in place: no "
+                            "other frame saw the background behind them (they stand still, or stay in front of it); "
+                            "pass --inpaint-unseen to inpaint them anyway"] if kept_frames else [],
                "mean_sources": float(np.mean([len(f["sources"]) for f in per_frame])),
                "fill": ("depth heightfields" if pan is None
                         else "homographies (the camera only rotates or stands still)"),
@@ -181,9 +198,10 @@ def remove_people_command(clip, output, workspace, fps, window, max_sources, dil
         atomic_write_json(export / "summary.json", {**summary, "per_frame": per_frame})
     emit(summary, as_json, [
         f"remove-people: {len(per_frame)} frames -> {out}",
-        f"hole pixels filled from other frames: {summary['filled_from_frames']:.1%} (the rest inpainted); "
+        f"hole pixels filled from other frames: {summary['filled_from_frames']:.1%}, inpainted "
+        f"{summary['inpainted']:.1%}, left in place {summary['kept']:.1%}; "
         f"{summary['mean_sources']:.1f} source frames per frame",
-    ] + ([f"clean plates and fill maps: {export}"] if export else []))
+    ] + [f"warning: {w}" for w in summary["warnings"]] + ([f"clean plates and fill maps: {export}"] if export else []))
 
 
 def _with_progress(results, total: int, progress):

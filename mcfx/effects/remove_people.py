@@ -27,6 +27,7 @@ from mcfx.render import Heightfield, Renderer
 
 NOT_HOLE = -1
 INPAINTED = -2
+KEPT = -3  # left as it was: a person whose background no frame saw (see `keep_unseen_people`)
 
 
 @dataclass(frozen=True)
@@ -52,8 +53,9 @@ class RemovePeopleParams:
 @dataclass(frozen=True)
 class RemovedFrame:
     """One output frame. image: (H, W, 3) uint8; hole: (H, W) bool (the dilated person mask); fill_source:
-    (H, W) int32, NOT_HOLE (-1) outside the hole, INPAINTED (-2) where no frame saw it, else the source
-    frame index; sources: frames rendered for this target, in order."""
+    (H, W) int32, NOT_HOLE (-1) outside the hole, INPAINTED (-2) where no frame saw it, KEPT (-3) where a
+    person was left in place (`keep_unseen_people`), else the source frame index; sources: frames rendered
+    for this target, in order."""
 
     index: int
     image: np.ndarray
@@ -68,6 +70,14 @@ class RemovedFrame:
     @property
     def filled_from_frames(self) -> int:
         return int((self.fill_source >= 0).sum())
+
+    @property
+    def inpainted(self) -> int:
+        return int((self.fill_source == INPAINTED).sum())
+
+    @property
+    def kept(self) -> int:
+        return int((self.fill_source == KEPT).sum())
 
     @property
     def filled_fraction(self) -> float:
@@ -349,6 +359,35 @@ def remove_people(
                 yield result
     finally:
         remover.close()
+
+
+# A person (connected part of the hole) of whom less than this fraction was seen free in other frames is
+# left in place by default: inpainting a whole person smears them (a blurred silhouette reads worse than
+# the person), while a walker whose background other frames saw is filled almost completely.
+MIN_SEEN_FRACTION = 0.5
+
+
+def keep_unseen_people(result: RemovedFrame, original: np.ndarray, min_seen: float = MIN_SEEN_FRACTION
+                       ) -> RemovedFrame:
+    """The same frame with the inpainted pixels of every connected part of the hole that other frames saw
+    less than `min_seen` of restored to `original` (the input frame, same size) and marked KEPT."""
+    if not result.hole.any():
+        return result
+    n, parts = cv2.connectedComponents(result.hole.astype(np.uint8), connectivity=8)
+    seen = np.bincount(parts.ravel(), weights=(result.fill_source >= 0).ravel(), minlength=n)
+    size = np.bincount(parts.ravel(), minlength=n)
+    keep = (seen < min_seen * np.maximum(size, 1))
+    keep[0] = False
+    if not keep.any():
+        return result
+    # only what would have been inpainted goes back: the seen parts (the ring around a standing person, a
+    # walker passing in front of them) stay filled
+    restore = keep[parts] & (result.fill_source == INPAINTED)
+    image = result.image.copy()
+    image[restore] = original[restore]
+    fill = result.fill_source.copy()
+    fill[restore] = KEPT
+    return RemovedFrame(result.index, image, result.hole, fill, result.sources)
 
 
 def inpaint_only(frame: np.ndarray, mask: np.ndarray, dilate: int = 3, radius: int = 5) -> np.ndarray:
