@@ -526,7 +526,8 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
                                 "registered": False} for i, c in enumerate(cams)]})
                 stage.finish({"verdict": verdict})
             sparse_of = lambda i: np.zeros((0, 3))  # noqa: E731
-        people = stage_people(ws, options, progress, with_motion=have_parallax, stage_name="people")
+        # a pan or a tripod shot has no C_ep: the motion source then follows the flow's dominant motion
+        people = stage_people(ws, options, progress, with_motion=True, stage_name="people")
         if people is None:
             w, h = ws.working_size
             people = np.zeros((ws.n_frames, h, w), bool)
