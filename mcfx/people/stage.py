@@ -191,7 +191,7 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
     if "motion" in sources and not have_parallax:
         progress.message("people: no parallax stage; the motion source uses the flow's dominant motion instead")
     mattes_key = _mattes_key(Path(mattes)) if mattes is not None else None
-    stage_params = {"sources": names, "mattes": mattes_key, "combine": asdict(params), "version": 2,
+    stage_params = {"sources": names, "mattes": mattes_key, "combine": asdict(params), "version": 3,
                     "motion_from": ("parallax" if have_parallax else "flow") if "motion" in names else None}
     uses_parallax = "motion" in names and have_parallax
     if uses_parallax:
@@ -233,9 +233,14 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
                     precomputed[source.name] = source.detect(frames, replace(context, on_frame=tick.advance))
                 save_source_result(path, precomputed[source.name])
     result = run_people(frames, built, context, params, progress, precomputed=precomputed)
+    from mcfx.people.refine import refine_mask
+
     with progress.stage("people: write", total=n) as tick:
         for i in range(n):
             atomic_write_image(ws.people_path(i), (result.masks[i] * 255).astype(np.uint8))
+            # the soft matte for compositors: the mask feathered onto the frame's colour edges
+            alpha, _ = refine_mask(frames[i], result.masks[i])
+            atomic_write_image(out_dir / "alpha" / f"{i:05d}.png", np.round(alpha * 255).astype(np.uint8))
             tick.advance()
     atomic_write_json(out_dir / "keypoints.json", keypoints_json(result))
     summary = {
