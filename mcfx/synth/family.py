@@ -227,3 +227,51 @@ def still_family(count: int = 12, base_seed: int = 3000) -> list[FamilyMember]:
         name = f"still{i:02d}-{motion}-{cfg.back_wall}-{cfg.room_width:g}x{cfg.room_depth:g}m-fov{cfg.fov_deg:g}"
         members.append(FamilyMember(name=name, config=cfg, split=split, kind=kind, travel_m=0.0))
     return members
+
+
+def people_family(count: int = 10, base_seed: int = 5000) -> list[FamilyMember]:
+    """Hand-held clips with 2-4 people for measuring people masks and the depth at their edges (issue 12,
+    `benchmarks/bench_people_edges.py`): 60 frames of 512x288 at 30 fps, camera_motion "handheld" with hand
+    shake and camera_travel spread evenly over 0.6-1.5 m (enough parallax for the camera solve).
+
+    People: 2, 3 and 4 in all, in turn (member i has 2 + i % 3), of whom one is frozen (static_people 1) in
+    members with i % 4 in (1, 2) and the rest walk (n_people 1-4; at most 4 people in all); person_scale
+    spread evenly over 0.6-1.15 (one draw in each of ``count`` equal bins), the even bins to the "tune" half,
+    the odd ones to "report", each shuffled within its half. Per member: room 5-8 m wide x 5.5-11 m deep,
+    fov 45-80 degrees, back wall plaster or (about 1/3) mural, contact shadows on about half, one low
+    foreground object (hiding feet and legs) on about 1/3, sensor noise 0-3 levels. Splits alternate
+    ("tune", "report", "tune", ...), so with count >= 6 each half holds 2, 3 and 4 people and with count >= 7
+    frozen people. Member seeds are base_seed + index; the same list for the same arguments.
+    """
+    if count < 6:
+        raise ValueError("people_family needs count >= 6 (2, 3 and 4 people in each split)")
+    rng = np.random.default_rng([base_seed, 12])
+    edges = np.linspace(0.6, 1.15, count + 1)
+    scale_bins = [round(float(rng.uniform(lo, hi)), 2) for lo, hi in zip(edges[:-1], edges[1:])]
+    halves = {s: [scale_bins[b] for b in range(h, count, 2)] for h, s in enumerate(SPLITS)}
+    for s in SPLITS:
+        halves[s] = [halves[s][j] for j in rng.permutation(len(halves[s]))]
+    edges = np.linspace(0.6, 1.5, count + 1)
+    travels = [round(float(rng.uniform(lo, hi)), 2) for lo, hi in zip(edges[:-1], edges[1:])]
+    travels = [travels[j] for j in rng.permutation(count)]
+    members = []
+    for i in range(count):
+        split = SPLITS[i % 2]
+        total = 2 + i % 3
+        frozen = 1 if i % 4 in (1, 2) else 0
+        scale = halves[split][i // 2]
+        cfg = SceneConfig(
+            n_frames=60, width=512, height=288, fps=30.0, seed=base_seed + i,
+            room_width=round(float(rng.uniform(5.0, 8.0)), 2), room_depth=round(float(rng.uniform(5.5, 11.0)), 2),
+            fov_deg=round(float(rng.uniform(45.0, 80.0)), 1),
+            back_wall="mural" if rng.uniform() < 1 / 3 else "plaster",
+            n_people=total - frozen, static_people=frozen, person_scale=scale,
+            shadows=bool(rng.uniform() < 0.5), foreground_objects=int(rng.uniform() < 1 / 3),
+            noise=round(float(rng.uniform(0.0, 3.0)), 1),
+            camera_motion="handheld", camera_travel=travels[i], jitter=1.0)
+        extras = ("-shadows" if cfg.shadows else "") + ("-fg" if cfg.foreground_objects else "")
+        name = (f"ppl{i:02d}-{total}people-{cfg.n_people}walk{frozen}frozen-x{scale:.2f}-"
+                f"handheld-{cfg.camera_travel:.2f}m-fov{cfg.fov_deg:g}{extras}")
+        members.append(FamilyMember(name=name, config=cfg, split=split, kind="translating",
+                                    travel_m=float(cfg.camera_travel)))
+    return members
