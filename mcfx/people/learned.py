@@ -20,7 +20,7 @@ import os
 import sys
 import zipfile
 from contextlib import ExitStack, contextmanager, nullcontext
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
 from typing import Sequence
@@ -108,6 +108,12 @@ class MediapipeSource:
         second pass finds them (synthetic two-walker clip: IoU 0.50 -> 0.71).
     max_overlap: a second-pass person overlapping the painted-out area by more than this fraction of its
         mask is the same person again and is dropped.
+    tiles: a third pass on overlapping square tiles of the frame (the frame's height on a side), people found
+        so far painted out. BlazePose's detector sees the whole frame at 224 px, where a far or small person
+        is a few dozen pixels and is missed; a tile shows them 1.5-2.5x larger. Generated clips (fraction of
+        frames where a person is more than half found, per person): a 4-person pan 0.17/0.60/0.16/0.35 ->
+        0.52/0.91/0.42/0.63 (mask IoU 0.34 -> 0.56), a 4-person tripod shot IoU 0.29 -> 0.54, two 2-person
+        pans 0.46 -> 0.69 and 0.73 -> 0.79; about +0.1-0.2 s per frame.
     """
 
     max_people: int = 4
@@ -115,6 +121,7 @@ class MediapipeSource:
     min_detection: float = 0.3
     second_pass: bool = True
     max_overlap: float = 0.3
+    tiles: bool = True
     name: str = "learned"
 
     def detect(self, frames: Sequence[np.ndarray], context: PeopleContext) -> SourceResult:
@@ -158,18 +165,42 @@ class MediapipeSource:
         import mediapipe as mp
 
         found = self._people(landmarker.detect_for_video(image, ms), h, w)
-        if not (self.second_pass and found):
-            return found
-        hidden = np.zeros((h, w), bool)
-        for p in found:
+        if self.second_pass and found:
+            hidden, painted = self._paint_out(rgb, found)
+            more = self._people(second.detect(mp.Image(image_format=mp.ImageFormat.SRGB, data=painted)), h, w)
+            found += [p for p in more if p.mask.any() and
+                      np.count_nonzero(p.mask & hidden) <= self.max_overlap * np.count_nonzero(p.mask)]
+        if self.tiles and w > h:
+            found += self._tile_pass(second, rgb, found)
+        return found
+
+    def _paint_out(self, rgb: np.ndarray, people: Sequence[Person]) -> tuple[np.ndarray, np.ndarray]:
+        """(the people's grown union mask, the frame with it painted the frame's median colour)."""
+        hidden = np.zeros(rgb.shape[:2], bool)
+        for p in people:
             hidden |= p.mask
         hidden = cv2.dilate(hidden.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
         painted = rgb.copy()
         painted[hidden] = np.median(rgb.reshape(-1, 3), axis=0).astype(np.uint8)
-        more = self._people(second.detect(mp.Image(image_format=mp.ImageFormat.SRGB, data=painted)), h, w)
-        found += [p for p in more if p.mask.any() and
-                  np.count_nonzero(p.mask & hidden) <= self.max_overlap * np.count_nonzero(p.mask)]
-        return found
+        return hidden, painted
+
+    def _tile_pass(self, detector, rgb: np.ndarray, found: Sequence[Person]) -> list[Person]:
+        """People in overlapping square tiles of the frame, the ones found so far painted out (see `tiles`)."""
+        import mediapipe as mp
+
+        h, w = rgb.shape[:2]
+        hidden, painted = self._paint_out(rgb, found)
+        more: list[Person] = []
+        for x in np.linspace(0, w - h, int(np.ceil(w / h)) + 1).round().astype(int):
+            tile = np.ascontiguousarray(painted[:, x:x + h])
+            for p in self._people(detector.detect(mp.Image(image_format=mp.ImageFormat.SRGB, data=tile)), h, h):
+                mask = np.zeros((h, w), bool)
+                mask[:, x:x + h] = p.mask
+                if not mask.any() or np.count_nonzero(mask & hidden) > self.max_overlap * np.count_nonzero(mask):
+                    continue  # someone already found (in an earlier pass or an overlapping tile)
+                more.append(replace(p, mask=mask, joints=p.joints + np.array([x, 0], np.float32)))
+                hidden |= cv2.dilate(mask.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+        return more
 
     def _people(self, result, h: int, w: int) -> list[Person]:
         """Persons of one PoseLandmarker result (landmarks in normalised coords, masks at image size)."""
