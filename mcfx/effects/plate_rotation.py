@@ -26,7 +26,24 @@ class RotationPlateParams:
     source_dilate: int = 5   # ... and each source's, so no edge of a person is copied in
     max_samples: int = 9     # background samples per hole pixel whose median fills it
     window: int = 300        # sources at most this many frames away
+    # the first max_samples sources spread evenly over the window, not the nearest: a walker the masks miss
+    # in a few frames is then a minority of a pixel's samples and the median rejects them (the nearest
+    # frames show them at nearly the same place). With true masks it changes nothing (generated pans and a
+    # tripod shot: 29.5 / 33.9 / 54.3 dB -> 29.5 / 34.0 / 53.7). It cannot help a person who stays on one
+    # spot and whom the masks miss in most frames (davis2016/breakdance's dancer is copied back as a smear).
+    spread: bool = True
     inpaint_radius: int = 5
+
+
+def source_order(t: int, n: int, window: int, spread: int) -> list[int]:
+    """Source frames for target t, within `window` frames: first `spread` of them evenly over the window (so
+    each pixel's median sees the clip's whole span), then the rest nearest first."""
+    near = sorted((s for s in range(n) if s != t and abs(s - t) <= window), key=lambda s: abs(s - t))
+    if spread <= 0 or len(near) <= spread:
+        return near
+    by_time = sorted(near)
+    picks = [by_time[i] for i in np.unique(np.linspace(0, len(by_time) - 1, spread).round().astype(int))]
+    return picks + [s for s in near if s not in set(picks)]
 
 
 def homography(K: np.ndarray, R_target: np.ndarray, R_source: np.ndarray) -> np.ndarray:
@@ -69,7 +86,7 @@ def remove_people_rotation(frames: Sequence[np.ndarray], masks: Sequence[np.ndar
         count = np.zeros(len(ys), np.int32)
         fill_source[hole] = INPAINTED
         used = []
-        order = sorted((s for s in range(n) if s != t and abs(s - t) <= params.window), key=lambda s: abs(s - t))
+        order = source_order(t, n, params.window, params.max_samples if params.spread else 0)
         for s in order:
             if (count >= params.max_samples).all():
                 break
