@@ -226,7 +226,7 @@ def test_learned_results_cached_between_passes(tmp_path, monkeypatch):
     ws = Workspace.open(clip, tmp_path / "ws")
     run_workspace_stage(ws, sources=("learned",), stage_name="people_initial")
     first = ws.load_people_mask(2)
-    run_workspace_stage(ws, sources=("learned",), params=CombineParams(dilate_px=0), stage_name="people")
+    run_workspace_stage(ws, sources=("learned",), params=CombineParams(dilate_px=3), stage_name="people")
     second = ws.load_people_mask(2)
     assert len(calls) == 1
-    assert second.any() and not (second & ~first).any() and first.sum() > second.sum()
+    assert first.any() and not (first & ~second).any() and second.sum() > first.sum()

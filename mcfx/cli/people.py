@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 
 from mcfx.cli.common import clip_argument, emit, fps_option, make_progress, output_options, workspace_option
+from mcfx.people.combine import CombineParams
 from mcfx.people.learned import INSTALL_HINT, learned_available
 
 _LEARNED_STATE = "installed" if learned_available() else f"NOT INSTALLED; install: {INSTALL_HINT}"
@@ -22,7 +23,7 @@ _LEARNED_STATE = "installed" if learned_available() else f"NOT INSTALLED; instal
                    "(mediapipe selfie matte), motion (epipolar violations: the parallax stage's C_ep when "
                    "`mcfx parallax` has run, else the flow's dominant motion). "
                    f"mediapipe: {_LEARNED_STATE}.")
-@click.option("--dilate", "dilate_px", type=click.IntRange(0, 50), default=2, show_default=True,
+@click.option("--dilate", "dilate_px", type=click.IntRange(0, 50), default=CombineParams().dilate_px, show_default=True,
               help="Grow the final masks by this many pixels (at working resolution).")
 @click.option("--max-gap", type=click.IntRange(0, 100), default=5, show_default=True,
               help="Fill a person missing for up to this many frames by carrying the mask with optical flow.")
@@ -35,7 +36,6 @@ def people_command(clip, workspace, fps, mattes, sources, dilate_px, max_gap, lo
     """Person masks (people/%05d.png, 255 = person) and keypoints (people/keypoints.json)."""
     from dataclasses import replace
 
-    from mcfx.people.combine import CombineParams
     from mcfx.people.stage import run_workspace_stage
     from mcfx.people.tracking import TrackingParams
     from mcfx.workspace import Workspace

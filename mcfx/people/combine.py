@@ -6,7 +6,8 @@ Rules (why in brackets):
 - Otherwise the learned sources' instances are tracked and their short gaps filled.
 - Motion regions count only where they do not overlap a learned person and form a steady track
   (`motion_min_track` sightings, seen in most frames of their span) [flow failures flicker; people persist].
-- The union of all kept people is dilated by `dilate_px` [the paper's failures are missed borders].
+- The union of all kept people is dilated by `dilate_px`, 0 by default [a grown mask paints a band of the
+  background with the person's depth; the effects and the parallax stage add their own margins].
 """
 
 from __future__ import annotations
@@ -28,7 +29,12 @@ MOTION_SOURCES = ("motion",)
 
 @dataclass(frozen=True)
 class CombineParams:
-    """dilate_px: radius of the final dilation (0 = none).
+    """dilate_px: radius of the final dilation (0 = none). It was 2; at 0, on `synth.people_family` members 0
+        (tune) / 1 (report) through the pipeline: mask IoU 0.744 -> 0.862 / 0.678 -> 0.768, boundary F at
+        2 px 0.565 -> 0.869 / 0.551 -> 0.766, depth |log error| p90 in the 7 px band round people
+        0.554 -> 0.166 / 0.573 -> 0.364, si-full 0.114 -> 0.084 / 0.139 -> 0.120; the share of frames in
+        which the worst-found person is >= 90 % covered fell 0.83 -> 0.76 / 0.23 -> 0.08 (the outline's last
+        pixel), remove-people's PSNR moved -0.5 / -0.2 dB (it grows masks by its own 3 px).
     tracking: association and gap filling of learned people.
     motion_min_track / motion_min_coverage: how steady a motion-only track must be (flow failures flicker).
     motion_min_coverage_checked: the same when the motion source already dropped the regions the static
@@ -42,7 +48,7 @@ class CombineParams:
         failures and misfit parallax on real footage form wide blobs; a walking or running person is upright).
     """
 
-    dilate_px: int = 2
+    dilate_px: int = 0
     tracking: TrackingParams = field(default_factory=TrackingParams)
     motion_min_track: int = 5
     motion_min_coverage: float = 0.7
