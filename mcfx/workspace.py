@@ -341,6 +341,16 @@ class Workspace:
             return np.zeros((h, w), bool)
         return cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) > 127
 
+    def people_tracks_path(self, index: int) -> Path:
+        return self.path / "people" / "tracks" / f"{index:05d}.png"
+
+    def load_people_tracks(self, index: int) -> np.ndarray | None:
+        """(H, W) int32 track map (0 = nobody, k = track k - 1), or None when the people stage wrote none."""
+        path = self.people_tracks_path(index)
+        if not path.exists():
+            return None
+        return cv2.imread(str(path), cv2.IMREAD_UNCHANGED).astype(np.int32)
+
     def parallax_path(self, index: int) -> Path:
         return self.path / "parallax" / f"{index:05d}.npz"
 

@@ -137,6 +137,11 @@ def test_static_camera_gets_layered_depth_unless_parallax_depth_is_asked_for(tmp
     people = np.stack([cv2.imread(str(tmp_path / "ws" / "people" / f"{i:05d}.png"), cv2.IMREAD_GRAYSCALE) > 127
                        for i in range(16)])
     assert depth.min() > 0 and np.isfinite(depth).all()
+    # the people stage's hand-offs: a soft matte and the track ids, consistent with the mask
+    alpha = cv2.imread(str(tmp_path / "ws" / "people" / "alpha" / "00008.png"), cv2.IMREAD_UNCHANGED)
+    tracks = cv2.imread(str(tmp_path / "ws" / "people" / "tracks" / "00008.png"), cv2.IMREAD_UNCHANGED)
+    assert alpha.dtype == np.uint8 and tracks.dtype == np.uint16
+    assert ((alpha >= 128) == people[8]).mean() > 0.99 and ((tracks > 0) <= people[8]).all()
     # wherever the detector found a person, that person is in front of the scene seen around them
     if people.any():
         truth = clip.person_ids > 0

@@ -109,3 +109,37 @@ def test_a_person_no_frame_saw_behind_is_left_in_place_not_smeared():
     walkers = (ids[8] > 0) & (ids[8] <= clip.config.n_people) & (raw.fill_source >= 0)
     assert walkers.sum() > 100 and (kept.fill_source[walkers] >= 0).all()
     assert kept.kept >= unseen.sum() and kept.filled_from_frames == raw.filled_from_frames
+
+
+def test_only_the_chosen_person_is_removed_and_nobody_is_copied_in():
+    from mcfx.effects.remove_people import select_people
+
+    clip = cached_clip(SceneConfig(n_frames=16, width=256, height=144, seed=1, camera_motion="static"))
+    ids = clip.person_ids
+    tracks = ids.astype(np.int32)  # track k - 1 = person k
+    rotations = np.repeat(np.eye(3)[None], len(clip.frames), axis=0)
+    holes = [select_people(t, [0]) for t in tracks]  # person 1 only
+    r = next(remove_people_rotation(clip.frames, ids > 0, clip.K, rotations, indices=[8], holes=holes))
+    other = (ids[8] == 2) & ~r.hole  # (the hole is person 1 grown by 3 px)
+    assert other.sum() > 100 and (r.image[other] == clip.frames[8][other]).all()  # the other walker stays
+    gone = (ids[8] == 1) & (r.fill_source >= 0)
+    assert gone.sum() > 100 and _psnr(r.image, clip.background[8], gone) > 35.0  # filled with background
+
+
+def test_people_chosen_by_id_or_by_pixel():
+    from types import SimpleNamespace
+
+    from mcfx.cli.remove_people import chosen_tracks
+    from mcfx.errors import McfxError
+
+    tracks = np.zeros((9, 16), np.int32)
+    tracks[2:6, 10:14] = 4  # track 3
+    ws = SimpleNamespace(n_frames=5, working_size=(16, 9), source_size=(32, 18), path="ws",
+                         load_people_tracks=lambda i: tracks)
+    assert chosen_tracks(ws, ()) is None and chosen_tracks(ws, ("all",)) is None
+    assert chosen_tracks(ws, ("2", "1;7")) == [1, 2, 7]
+    assert chosen_tracks(ws, ("0:24,6",)) == [3]  # source pixel (24, 6) = working (12, 3)
+    with pytest.raises(McfxError, match="nobody is at"):
+        chosen_tracks(ws, ("0:2,2",))
+    with pytest.raises(McfxError, match="outside the clip"):
+        chosen_tracks(ws, ("9:24,6",))

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+import re
 import sys
 from pathlib import Path
 
 import click
 
+from mcfx.errors import McfxError
 from mcfx.progress import Progress
 
 
@@ -78,3 +80,13 @@ def check_output_video(path: str, overwrite: bool) -> Path:
         raise McfxError(f"output {out} must be a video file ({', '.join(VIDEO_SUFFIXES)})", "pass -o out.mp4")
     refuse_overwrite([out], overwrite)
     return out
+
+
+def parse_at(text: str | None) -> tuple[int, float, float] | None:
+    """'FRAME:X,Y' -> (frame, x, y) in source-resolution pixels."""
+    if text is None:
+        return None
+    m = re.fullmatch(r"\s*(\d+)\s*:\s*(-?[\d.]+)\s*,\s*(-?[\d.]+)\s*", text)
+    if m is None:
+        raise McfxError(f"--at {text!r} is not FRAME:X,Y", "e.g. --at 0:420,380 (pixel of frame 0, source resolution)")
+    return int(m.group(1)), float(m.group(2)), float(m.group(3))

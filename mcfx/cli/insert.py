@@ -2,25 +2,12 @@
 
 from __future__ import annotations
 
-import re
-
 import click
 import numpy as np
 
-from mcfx.cli.common import emit, fps_option, make_progress
-from mcfx.cli.common import check_output_video
+from mcfx.cli.common import check_output_video, emit, fps_option, make_progress, parse_at
 from mcfx.cli.remove_people import open_effect_workspace, workspace_sequences
 from mcfx.errors import McfxError
-
-
-def parse_at(text: str | None) -> tuple[int, float, float] | None:
-    """'FRAME:X,Y' -> (frame, x, y) in source-resolution pixels."""
-    if text is None:
-        return None
-    m = re.fullmatch(r"\s*(\d+)\s*:\s*(-?[\d.]+)\s*,\s*(-?[\d.]+)\s*", text)
-    if m is None:
-        raise McfxError(f"--at {text!r} is not FRAME:X,Y", "e.g. --at 0:420,380 (pixel of frame 0, source resolution)")
-    return int(m.group(1)), float(m.group(2)), float(m.group(3))
 
 
 def parse_rotation(text: str) -> tuple[float, float, float]:

@@ -13,7 +13,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from mcfx.cli.common import check_output_video, emit, fps_option, make_progress
+from mcfx.cli.common import check_output_video, emit, fps_option, make_progress, parse_at
 from mcfx.errors import McfxError
 
 
@@ -77,6 +77,41 @@ def workspace_sequences(ws):
     return cams, depths, masks
 
 
+def chosen_tracks(ws, specs: tuple[str, ...]) -> list[int] | None:
+    """Track ids from --people values: None for everyone ("all", or none given); an integer is a track id
+    (the numbers of `mcfx people --preview`); FRAME:X,Y is whoever covers that source pixel of that frame."""
+    if not specs or any(s.strip().lower() == "all" for s in specs):
+        return None
+    ids: list[int] = []
+    for spec in specs:
+        for part in spec.split(";"):
+            part = part.strip()
+            if not part:
+                continue
+            if part.isdigit():
+                ids.append(int(part))
+                continue
+            frame, x, y = parse_at(part)
+            if not 0 <= frame < ws.n_frames:
+                raise McfxError(f"--people {part}: frame {frame} is outside the clip (0..{ws.n_frames - 1})",
+                                "pass a valid frame index")
+            tracks = ws.load_people_tracks(frame)
+            if tracks is None:
+                raise McfxError(f"{ws.path} has no people/tracks/ (made by an older mcfx)",
+                                "re-run `mcfx depth CLIP --force`")
+            (w, h), (sw, sh) = ws.working_size, ws.source_size
+            u, v = int(x * w / sw), int(y * h / sh)
+            if not (0 <= u < w and 0 <= v < h):
+                raise McfxError(f"--people {part}: pixel ({x:g}, {y:g}) is outside the {sw}x{sh} frame",
+                                "pass X < width and Y < height")
+            track = int(tracks[v, u]) - 1
+            if track < 0:
+                raise McfxError(f"--people {part}: nobody is at ({x:g}, {y:g}) in frame {frame}",
+                                "pick a pixel on the person (see `mcfx people CLIP --preview`), or pass their id")
+            ids.append(track)
+    return sorted(set(ids))
+
+
 # -- the command --------------------------------------------------------------------------------------
 
 @click.command("remove-people")
@@ -96,6 +131,9 @@ def workspace_sequences(ws):
                    "uint16: 0 not a hole, 65535 inpainted, 65534 person left in place, else 1 + source frame) "
                    "to this folder.")
 @click.option("--allow-empty", is_flag=True, help="When no people are found, copy the clip unchanged instead of failing.")
+@click.option("--people", "people_specs", multiple=True, metavar="all|ID|FRAME:X,Y",
+              help="Whom to remove (repeatable): everyone (default), a track id shown by `mcfx people --preview`, "
+                   "or whoever covers pixel X,Y (source resolution) of FRAME. The others stay as filmed.")
 @click.option("--inpaint-unseen", is_flag=True,
               help="Also remove people whose background no other frame saw (inpainted, so smeared); by default "
                    "they are left in place with a warning.")
@@ -103,14 +141,15 @@ def workspace_sequences(ws):
 @click.option("-q", "--quiet", is_flag=True, help="No progress on stderr.")
 @click.option("--json", "as_json", is_flag=True, help="Print a machine-readable summary on stdout.")
 def remove_people_command(clip, output, workspace, fps, window, max_sources, dilate, export_dir, allow_empty,
-                          inpaint_unseen, overwrite, quiet, as_json):
+                          people_specs, inpaint_unseen, overwrite, quiet, as_json):
     """Remove the people of CLIP; holes are filled with what other frames saw behind them.
 
     A camera that only pans or stands still (the camera verdict `rotation only` / `static`) has its holes
     filled through the homographies between frames (`mcfx.effects.plate_rotation`), which need no depth."""
     from mcfx.effects.plate_rotation import RotationPlateParams, remove_people_rotation
+    from mcfx.effects import LazySequence
     from mcfx.effects.remove_people import (INPAINTED, KEPT, RemovePeopleParams, any_people, keep_unseen_people,
-                                            remove_people)
+                                            remove_people, select_people)
     from mcfx.geometry import scale_intrinsics
     from mcfx.pipeline import rotation_solve_from_json, still_verdict
     from mcfx.render import Renderer, create_context
@@ -130,8 +169,6 @@ def remove_people_command(clip, output, workspace, fps, window, max_sources, dil
         pan = rotation_solve_from_json(doc)
         progress.message(f"remove-people: the camera's verdict is {pan.verdict!r}; filling from other frames "
                          "through the homographies of its rotation")
-        from mcfx.effects import LazySequence
-
         masks = LazySequence(ws.n_frames, ws.load_people_mask, cache=16)
     else:
         cams, depths, masks = workspace_sequences(ws)
@@ -145,6 +182,9 @@ def remove_people_command(clip, output, workspace, fps, window, max_sources, dil
         emit({"output": str(out), "frames": ws.n_frames, "people": False}, as_json,
              [f"no people found; copied {ws.n_frames} frames unchanged to {out}"])
         return
+    ids = chosen_tracks(ws, people_specs)
+    holes = None if ids is None else LazySequence(
+        ws.n_frames, lambda i: select_people(_tracks_or_fail(ws, i), ids), cache=16)
     params = RemovePeopleParams(window=window, max_sources=max_sources, dilate=dilate)
     tmp = Path(tempfile.mkdtemp(prefix=".remove_people.", dir=ws.path))
     renderer = Renderer(create_context()) if pan is None else None
@@ -154,12 +194,13 @@ def remove_people_command(clip, output, workspace, fps, window, max_sources, dil
         if pan is None:
             registered = [bool(f.get("registered", True)) for f in ws.load_camera_json()["frames"]]
             results = remove_people(renderer, frames, depths, cams, masks, params, progress=progress,
-                                    usable_sources=registered)
+                                    usable_sources=registered, holes=holes)
         else:
             (w, h), (sw, sh) = ws.working_size, ws.source_size
             K = scale_intrinsics(pan.cameras()[0].K, sw / w, sh / h)
             results = _with_progress(remove_people_rotation(frames, masks, K, pan.rotations,
-                                                            RotationPlateParams(dilate=dilate, window=window)),
+                                                            RotationPlateParams(dilate=dilate, window=window),
+                                                            holes=holes),
                                      ws.n_frames, progress)
         with VideoWriter(out, ws.fps, ws.source_size, audio_from=ws.source_path) as writer:
             for res in results:
@@ -186,6 +227,7 @@ def remove_people_command(clip, output, workspace, fps, window, max_sources, dil
     summary = {"output": str(out), "frames": len(per_frame), "hole_pixels": hole,
                "filled_from_frames": from_frames / hole if hole else 1.0,
                "inpainted": inpainted / hole if hole else 0.0, "kept": kept / hole if hole else 0.0,
+               "people": "all" if ids is None else ids,
                "frames_with_people_kept": len(kept_frames),
                "warnings": [f"in {len(kept_frames)} frames (first: {kept_frames[0]}) people were left in place: no "
                             "other frame saw the background behind them (they stand still, or stay in front of it); "
@@ -202,6 +244,13 @@ def remove_people_command(clip, output, workspace, fps, window, max_sources, dil
         f"{summary['inpainted']:.1%}, left in place {summary['kept']:.1%}; "
         f"{summary['mean_sources']:.1f} source frames per frame",
     ] + [f"warning: {w}" for w in summary["warnings"]] + ([f"clean plates and fill maps: {export}"] if export else []))
+
+
+def _tracks_or_fail(ws, i: int) -> np.ndarray:
+    tracks = ws.load_people_tracks(i)
+    if tracks is None:
+        raise McfxError(f"{ws.path} has no people/tracks/ (made by an older mcfx)", "re-run `mcfx depth CLIP --force`")
+    return tracks
 
 
 def _with_progress(results, total: int, progress):

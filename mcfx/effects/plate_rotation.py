@@ -54,9 +54,11 @@ def homography(K: np.ndarray, R_target: np.ndarray, R_source: np.ndarray) -> np.
 
 def remove_people_rotation(frames: Sequence[np.ndarray], masks: Sequence[np.ndarray], K: np.ndarray,
                            rotations: np.ndarray, params: RotationPlateParams | None = None,
-                           indices: Sequence[int] | None = None) -> Iterator[RemovedFrame]:
+                           indices: Sequence[int] | None = None,
+                           holes: Sequence[np.ndarray] | None = None) -> Iterator[RemovedFrame]:
     """Yield a `RemovedFrame` per target index. frames (N, H, W, 3) uint8 at the resolution K describes;
-    masks: person masks (any one resolution, True / 255 = person); rotations (N, 3, 3) world-to-camera (all
+    masks: person masks (any one resolution, True / 255 = person), everyone, so no person is copied from a
+    source; holes: the people to remove (default: masks); rotations (N, 3, 3) world-to-camera (all
     identity for a static camera). fill_source holds the nearest source that contributed a sample.
 
     Only the hole's bounding box is warped, and the sources' "background" masks are kept at the masks'
@@ -72,7 +74,7 @@ def remove_people_rotation(frames: Sequence[np.ndarray], masks: Sequence[np.ndar
     free = [~_dilate(_as_mask(masks[i]), radius) for i in range(n)]  # at mask resolution
     for t in (range(n) if indices is None else indices):
         target = np.asarray(frames[t])
-        hole = _dilate(_resize_mask(_as_mask(masks[t]), (W, H)), params.dilate)
+        hole = _dilate(_resize_mask(_as_mask((masks if holes is None else holes)[t]), (W, H)), params.dilate)
         fill_source = np.full((H, W), NOT_HOLE, np.int32)
         if not hole.any():
             yield RemovedFrame(t, target.copy(), hole, fill_source, ())

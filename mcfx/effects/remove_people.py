@@ -149,17 +149,20 @@ class PeopleRemover:
 
     frames: sequence of (H, W, 3) uint8 at the output resolution; depths: sequence of (h, w) float32 z-depth
     (> 0) at the cameras' resolution; cameras: sequence of Camera for (h, w); masks: sequence of person
-    masks (bool or uint8 255 = person) at any resolution.
+    masks (bool or uint8 255 = person) at any resolution: everyone, so no person is copied from a source;
+    holes: the masks of the people to remove (default: masks, everyone).
     """
 
     def __init__(self, renderer: Renderer, frames: Sequence[np.ndarray], depths: Sequence[np.ndarray],
                  cameras: Sequence[Camera], masks: Sequence[np.ndarray], params: RemovePeopleParams | None = None,
-                 heightfield_cache: int = 16, usable_sources: Sequence[bool] | None = None):
+                 heightfield_cache: int = 16, usable_sources: Sequence[bool] | None = None,
+                 holes: Sequence[np.ndarray] | None = None):
         if not (len(frames) == len(depths) == len(cameras) == len(masks)):
             raise ValueError(f"frames/depths/cameras/masks differ in length: "
                              f"{len(frames)}/{len(depths)}/{len(cameras)}/{len(masks)}")
         self.renderer = renderer
         self.frames, self.depths, self.cameras, self.masks = frames, depths, cameras, masks
+        self.holes = masks if holes is None else holes
         self.params = params or RemovePeopleParams()
         self._proxies: dict[int, _Proxy] = {}
         self._hf: OrderedDict[int, Heightfield] = OrderedDict()
@@ -234,7 +237,7 @@ class PeopleRemover:
         p = self.params
         frame = np.asarray(self.frames[t])
         H, W = frame.shape[:2]
-        hole = _dilate(_resize_mask(_as_mask(self.masks[t]), (W, H)), p.dilate)
+        hole = _dilate(_resize_mask(_as_mask(self.holes[t]), (W, H)), p.dilate)
         fill_source = np.full((H, W), NOT_HOLE, np.int32)
         if not hole.any():
             return RemovedFrame(t, frame.copy(), hole, fill_source, ())
@@ -344,12 +347,15 @@ def remove_people(
     indices: Sequence[int] | None = None,
     progress: Progress | None = None,
     usable_sources: Sequence[bool] | None = None,
+    holes: Sequence[np.ndarray] | None = None,
 ) -> Iterator[RemovedFrame]:
     """Yield a `RemovedFrame` for every index (default: all frames), in order. Shapes: see `PeopleRemover`;
-    usable_sources: (N,) bool, frames allowed as sources (e.g. the solve's registered frames)."""
+    usable_sources: (N,) bool, frames allowed as sources (e.g. the solve's registered frames); holes: the
+    people to remove (default: everyone in masks; see `select_people`)."""
     progress = progress or Progress(quiet=True)
     indices = list(range(len(frames))) if indices is None else list(indices)
-    remover = PeopleRemover(renderer, frames, depths, cameras, masks, params, usable_sources=usable_sources)
+    remover = PeopleRemover(renderer, frames, depths, cameras, masks, params, usable_sources=usable_sources,
+                            holes=holes)
     try:
         with progress.stage("remove-people", total=len(indices)) as tick:
             for t in indices:
@@ -395,6 +401,12 @@ def inpaint_only(frame: np.ndarray, mask: np.ndarray, dilate: int = 3, radius: i
     H, W = frame.shape[:2]
     hole = _dilate(_resize_mask(_as_mask(mask), (W, H)), dilate)
     return cv2.inpaint(frame, hole.astype(np.uint8), radius, cv2.INPAINT_TELEA)
+
+
+def select_people(tracks: np.ndarray, ids: Sequence[int]) -> np.ndarray:
+    """(H, W) bool mask of the tracked people `ids` in one frame's track map (0 = nobody, k = track k - 1;
+    `people/tracks/%05d.png`)."""
+    return np.isin(tracks, np.asarray(list(ids), np.int64) + 1)
 
 
 def any_people(masks: Sequence[np.ndarray]) -> bool:

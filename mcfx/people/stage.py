@@ -74,7 +74,7 @@ def keypoint_maps_from_json(doc: dict, radius: float | None = None, min_conf: fl
 
 
 def draw_preview(rgb: np.ndarray, mask: np.ndarray, people) -> np.ndarray:
-    """Frame (H, W, 3) uint8 with the mask tinted, its outline, and each person's skeleton."""
+    """Frame (H, W, 3) uint8 with the mask tinted, its outline, each person's skeleton and track id."""
     out = rgb.astype(np.float32)
     tint = np.array([255, 60, 200], np.float32)
     out[mask] = 0.55 * out[mask] + 0.45 * tint
@@ -92,6 +92,12 @@ def draw_preview(rgb: np.ndarray, mask: np.ndarray, people) -> np.ndarray:
                          colour, 2, cv2.LINE_AA)
         for j in np.flatnonzero(ok):
             cv2.circle(out, tuple(np.round(p.joints[j]).astype(int)), 3, (255, 255, 0), -1, cv2.LINE_AA)
+    for p in people:  # the track id at the top of each person: what `mcfx remove-people --people ID` takes
+        if p.track_id >= 0 and p.mask.any():
+            ys, xs = np.nonzero(p.mask)
+            org = (int(np.median(xs)) - 6, max(12, int(ys.min()) - 4))
+            cv2.putText(out, str(p.track_id), org, cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3, cv2.LINE_AA)
+            cv2.putText(out, str(p.track_id), org, cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
     return out
 
 
@@ -241,6 +247,7 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
             # the soft matte for compositors: the mask feathered onto the frame's colour edges
             alpha, _ = refine_mask(frames[i], result.masks[i])
             atomic_write_image(out_dir / "alpha" / f"{i:05d}.png", np.round(alpha * 255).astype(np.uint8))
+            atomic_write_image(ws.people_tracks_path(i), track_map(result.people[i], result.masks[i].shape))
             tick.advance()
     atomic_write_json(out_dir / "keypoints.json", keypoints_json(result))
     summary = {
@@ -260,6 +267,16 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
         summary["preview"] = str(ws.path / "people_preview.mp4")
     stage.finish(summary)
     return summary
+
+
+def track_map(people: Sequence[Person], shape: tuple[int, int]) -> np.ndarray:
+    """(H, W) uint16 map of one frame's people: 0 = nobody, k = the person of track k - 1 (where instances
+    overlap, the later one in the list)."""
+    out = np.zeros(shape, np.uint16)
+    for p in people:
+        if p.track_id >= 0:
+            out[p.mask] = p.track_id + 1
+    return out
 
 
 def load_keypoint_maps(ws, radius: float | None = None) -> np.ndarray:
