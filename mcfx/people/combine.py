@@ -20,6 +20,7 @@ import numpy as np
 
 from mcfx.flow import DISFlow, FlowBackend
 from mcfx.people.base import PeopleContext, PeopleResult, Person, SourceResult
+from mcfx.people.frozen import extend_frozen_people
 from mcfx.people.tracking import FlowFn, TrackingParams, assign_tracks, fill_gaps
 from mcfx.progress import Progress
 
@@ -55,6 +56,7 @@ class CombineParams:
     motion_min_coverage_checked: float = 0.6
     motion_max_overlap: float = 0.2
     motion_min_aspect: float = 1.0
+    frozen: bool = True  # spread people who stand still over every frame (needs cameras and C_ep)
 
 
 def flow_cache(frames: Sequence[np.ndarray], backend: FlowBackend) -> FlowFn:
@@ -98,11 +100,13 @@ def _aspect(mask: np.ndarray) -> float:
 
 
 def combine(results: Sequence[SourceResult], frames: Sequence[np.ndarray], params: CombineParams = CombineParams(),
-            flow_backend: FlowBackend | None = None) -> PeopleResult:
+            flow_backend: FlowBackend | None = None, context: PeopleContext | None = None) -> PeopleResult:
     """Merge source results (same clip, same size) into a PeopleResult.
 
     frames: the N RGB frames (H, W, 3) uint8, used for flow when gaps are filled.
     flow_backend: defaults to DISFlow("fast").
+    context: with C_ep, cameras and scene depth (the pipeline's final pass), people who stand still are
+        found in every frame (`frozen.extend_frozen_people`).
     """
     if not results:
         raise ValueError("combine needs at least one source result")
@@ -143,6 +147,8 @@ def combine(results: Sequence[SourceResult], frames: Sequence[np.ndarray], param
             offset = 1 + max((p.track_id for f in tracked for p in f), default=-1)
             tracked = [list(a) + [replace(p, track_id=p.track_id + offset) for p in b] for a, b in zip(tracked, moving)]
 
+    if params.frozen and context is not None and not mattes:
+        tracked = extend_frozen_people(tracked, context)
     masks = np.zeros((n, h, w), bool)
     for t in range(n):
         for p in tracked[t]:
@@ -172,6 +178,6 @@ def run_people(frames: Sequence[np.ndarray], sources: Sequence, context: PeopleC
             results.append(source.detect(frames, replace(context, on_frame=tick.advance)))
             tick.advance(len(frames) - tick.done)  # sources that do not report per frame
     with progress.stage("people: combine", total=1) as tick:
-        out = combine(results, frames, params, flow_backend)
+        out = combine(results, frames, params, flow_backend, context)
         tick.advance()
     return out

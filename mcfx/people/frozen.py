@@ -1,0 +1,113 @@
+"""People who stand still are static scene: once seen, they can be found in every frame.
+
+The learned detector misses a frozen (mannequin-style) person in many frames: an unusual pose, another
+person in front, a far or small figure. The motion source cannot find them either: they do not move. But
+a person who stands still obeys the camera geometry like a wall does, which the parallax stage measures:
+their pixels are epipolar-consistent (high C_ep) and have parallax depth. So a track whose pixels are
+epipolar-consistent, and whose best sighting moved with the cameras lands on its other sightings, is moved
+from that sighting into every other frame with the solved cameras and the parallax depth on it, and added
+to the frames where the detector missed it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import cv2
+import numpy as np
+
+from mcfx.geometry import backproject, project, transform_points
+from mcfx.people.base import PeopleContext, Person
+
+
+@dataclass(frozen=True)
+class FrozenParams:
+    """min_cep: median C_ep over a track's pixels (median over its sightings) from which it stands still
+    (the geometric engine's `static_cep`). min_depth: least fraction of the reference sighting's pixels with
+    parallax depth. min_sightings: a track must be seen this often before it is spread over the clip.
+    min_overlap: ... and its best sighting, moved into the frames of the others, must overlap them this much."""
+
+    min_cep: float = 0.7
+    min_depth: float = 0.3
+    min_sightings: int = 3
+    min_overlap: float = 0.5  # median IoU of the moved mask with the track's own sightings ...
+    check_gap: int = 10  # ... at least this many frames away (a walker barely moves in a few frames)
+
+
+def _median_cep(person: Person, c_ep: np.ndarray | None) -> float:
+    if c_ep is None:
+        return float("nan")
+    vals = c_ep[person.mask]
+    vals = vals[np.isfinite(vals)]
+    return float(np.median(vals)) if vals.size >= 20 else float("nan")
+
+
+def _moved_mask(mask: np.ndarray, depth: np.ndarray, cam_from, cam_to) -> np.ndarray:
+    """The pixels `mask` (with z-depth `depth` on it) seen from cam_to, closed over small splat gaps."""
+    h, w = mask.shape
+    pts = backproject(np.where(mask, depth, 0.0), cam_from.K)[mask]
+    world = transform_points(cam_from.cam_to_world, pts)
+    uv, z = project(transform_points(cam_to.world_to_cam, world), cam_to.K)
+    ui, vi = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
+    ok = (z > 0) & (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
+    out = np.zeros((h, w), np.uint8)
+    out[vi[ok], ui[ok]] = 1
+    return cv2.morphologyEx(out, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8)) > 0
+
+
+def extend_frozen_people(tracked: Sequence[Sequence[Person]], context: PeopleContext,
+                         params: FrozenParams = FrozenParams()) -> list[list[Person]]:
+    """Per frame, the people of `tracked` plus, for every track that stands still, its mask moved from its
+    reference sighting into the frames where it was missed (source "<source>+frozen", score 0). Needs context.epipolar_confidence, cameras and scene_depth (else returns
+    the tracks unchanged)."""
+    maps, cams, depths = context.epipolar_confidence, context.cameras, context.scene_depth
+    out = [list(people) for people in tracked]
+    if maps is None or cams is None or depths is None:
+        return out
+    seen: dict[int, dict[int, Person]] = {}
+    for t, people in enumerate(tracked):
+        for p in people:
+            if p.track_id >= 0:
+                seen.setdefault(p.track_id, {})[t] = p
+    for track, sightings in seen.items():
+        if len(sightings) < params.min_sightings:
+            continue
+        ceps = [_median_cep(p, maps[t]) for t, p in sightings.items()]
+        ceps = [c for c in ceps if np.isfinite(c)]
+        if not ceps or np.median(ceps) < params.min_cep:
+            continue
+        # the reference: the sighting of the track's typical size (not the largest: a walker passing in front
+        # merges into one sighting's mask, and a partial detection shrinks another) with parallax depth on
+        # enough of it
+        typical = float(np.median([p.mask.sum() for p in sightings.values()]))
+        best = None
+        for t, p in sightings.items():
+            d = depths[t]
+            if d is None or cams[t] is None:
+                continue
+            known = p.mask & (d > 0)
+            gap = abs(float(p.mask.sum()) - typical)
+            if known.sum() >= params.min_depth * p.mask.sum() and (best is None or gap < best[3]):
+                best = (t, p, known, gap)
+        if best is None:
+            continue
+        t_ref, ref, known, _ = best
+        depth = np.where(known, depths[t_ref], float(np.median(depths[t_ref][known])))
+        # verified by the geometry: moved into the frames where the track was seen, the mask must land on
+        # those sightings (a walker along the epipolar lines passes the C_ep test, not this one)
+        checks = []
+        for t, p in sightings.items():
+            if abs(t - t_ref) >= params.check_gap and cams[t] is not None:
+                moved = _moved_mask(ref.mask, depth, cams[t_ref], cams[t])
+                union = np.count_nonzero(moved | p.mask)
+                checks.append(np.count_nonzero(moved & p.mask) / union if union else 0.0)
+        if len(checks) < 2 or np.median(checks) < params.min_overlap:
+            continue
+        for t in range(len(out)):
+            if t in sightings or cams[t] is None:
+                continue  # where the detector saw them, its mask stands (the moved one is coarser)
+            moved = _moved_mask(ref.mask, depth, cams[t_ref], cams[t])
+            if moved.any():
+                out[t].append(Person(mask=moved, score=0.0, source=f"{ref.source}+frozen", track_id=track))
+    return out

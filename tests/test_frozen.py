@@ -1,0 +1,49 @@
+"""People who stand still are found in every frame once seen; walkers are not spread."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mcfx.geometry import Camera
+from mcfx.people.base import PeopleContext, Person
+from mcfx.people.frozen import extend_frozen_people
+
+H, W, N, Z = 60, 80, 30, 4.0
+K = np.array([[60.0, 0, 39.5], [0, 60.0, 29.5], [0, 0, 1]])
+
+
+def _camera(t: int) -> Camera:
+    T = np.eye(4)
+    T[0, 3] = -0.02 * t  # the camera slides right 2 cm a frame: the scene shifts left 0.3 px a frame
+    return Camera(K, T)
+
+
+def _box(x0: float, t: int) -> np.ndarray:
+    m = np.zeros((H, W), bool)
+    shift = int(round(-0.02 * t * K[0, 0] / Z))
+    m[20:45, int(x0) + shift:int(x0) + shift + 10] = True
+    return m
+
+
+def test_a_frozen_person_seen_in_a_few_frames_is_found_in_all_and_a_walker_is_not():
+    cams = [_camera(t) for t in range(N)]
+    frozen_seen = {0, 12, 25}
+    tracked = []
+    for t in range(N):
+        people = [Person(mask=_box(30, t), track_id=0)] if t in frozen_seen else []
+        if t in (0, 12, 25):  # a walker, seen at the same frames, moving 1 px a frame
+            walker = np.roll(_box(55, t), -t, axis=1)
+            people.append(Person(mask=walker, track_id=1))
+        tracked.append(people)
+    c_ep = [np.ones((H, W), np.float32) for _ in range(N)]  # both look epipolar-consistent
+    depth = [np.full((H, W), Z, np.float32) for _ in range(N)]
+    out = extend_frozen_people(tracked, PeopleContext(epipolar_confidence=c_ep, cameras=cams, scene_depth=depth))
+    for t in range(N):
+        frozen = [p for p in out[t] if p.track_id == 0]
+        assert len(frozen) == 1
+        truth = _box(30, t)
+        iou = (frozen[0].mask & truth).sum() / (frozen[0].mask | truth).sum()
+        assert iou > 0.8, (t, iou)
+        assert [p.track_id for p in out[t]].count(1) == (1 if t in (0, 12, 25) else 0)
+    # without cameras (no parallax stage) nothing changes
+    assert extend_frozen_people(tracked, PeopleContext()) == [list(f) for f in tracked]
