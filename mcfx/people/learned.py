@@ -114,6 +114,10 @@ class MediapipeSource:
         frames where a person is more than half found, per person): a 4-person pan 0.17/0.60/0.16/0.35 ->
         0.52/0.91/0.42/0.63 (mask IoU 0.34 -> 0.56), a 4-person tripod shot IoU 0.29 -> 0.54, two 2-person
         pans 0.46 -> 0.69 and 0.73 -> 0.79; about +0.1-0.2 s per frame.
+    tile_min_score: a tile detection counts only from this mean landmark presence on. On real footage the
+        tiles find "people" in rocks and bushes (davis2016/hike: 0.35 extra per frame, main-person IoU of the
+        learned source 0.90 -> 0.83), all with presence <= 0.85 (most < 0.45), while the real people found
+        in tiles of generated clips (tune members still02 and still08) score >= 0.93.
     """
 
     max_people: int = 4
@@ -122,6 +126,7 @@ class MediapipeSource:
     second_pass: bool = True
     max_overlap: float = 0.3
     tiles: bool = True
+    tile_min_score: float = 0.9
     name: str = "learned"
 
     def detect(self, frames: Sequence[np.ndarray], context: PeopleContext) -> SourceResult:
@@ -196,8 +201,9 @@ class MediapipeSource:
             for p in self._people(detector.detect(mp.Image(image_format=mp.ImageFormat.SRGB, data=tile)), h, h):
                 mask = np.zeros((h, w), bool)
                 mask[:, x:x + h] = p.mask
-                if not mask.any() or np.count_nonzero(mask & hidden) > self.max_overlap * np.count_nonzero(mask):
-                    continue  # someone already found (in an earlier pass or an overlapping tile)
+                if p.score < self.tile_min_score or not mask.any() or \
+                        np.count_nonzero(mask & hidden) > self.max_overlap * np.count_nonzero(mask):
+                    continue  # unsure, or someone already found (in an earlier pass or an overlapping tile)
                 more.append(replace(p, mask=mask, joints=p.joints + np.array([x, 0], np.float32)))
                 hidden |= cv2.dilate(mask.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
         return more
