@@ -126,7 +126,8 @@ def stage_still_cameras(ws: Workspace, frames: np.ndarray, options: DepthOptions
 
     focal = known_focal(options, ws.source_size, ws.working_size)
     params = {"version": 1, "focal_px": None if focal is None else round(focal, 3)}
-    stage = ws.stage("cameras_still", params, depends_on=["people_initial"], outputs=["cameras.json"])
+    depends = ["people_initial"] if "people_initial" in ws.manifest["stages"] else []
+    stage = ws.stage("cameras_still", params, depends_on=depends, outputs=["cameras.json"])
     if stage.done and not options.force and (ws.path / "cameras.json").exists():
         progress.message("cameras (rotation only): cached")
         return rotation_solve_from_json(ws.load_camera_json())
