@@ -206,6 +206,7 @@ def _davis(name: str):
 
 
 def real_part(names: list[str]) -> None:
+    from mcfx.errors import McfxError
     from mcfx.pipeline import DepthOptions, rotation_solve_from_json, run_depth
     from mcfx.workspace import Workspace
 
@@ -217,7 +218,12 @@ def real_part(names: list[str]) -> None:
             images, annotations = _davis(name)
             with tempfile.TemporaryDirectory(prefix="bench_still_real_") as tmp:
                 t0 = time.perf_counter()
-                summary = run_depth(images, Path(tmp) / "ws", DepthOptions(fps=24.0))
+                try:
+                    summary = run_depth(images, Path(tmp) / "ws", DepthOptions(fps=24.0))
+                except McfxError as err:  # e.g. a solve whose attempts disagree: not a still camera either
+                    print(json.dumps({"clip": name, "verdict": f"refused: {err.problem}"}), file=log, flush=True)
+                    print(f"| {name} | refused: {err.problem[:120]} | - | - | - | - | - | - |", flush=True)
+                    continue
                 seconds = time.perf_counter() - t0
                 ws = Workspace.existing(Path(tmp) / "ws")
                 est = np.stack([ws.load_depth(i) for i in range(ws.n_frames)])
