@@ -207,7 +207,7 @@ def _davis(name: str):
 
 def real_part(names: list[str]) -> None:
     from mcfx.errors import McfxError
-    from mcfx.pipeline import DepthOptions, rotation_solve_from_json, run_depth
+    from mcfx.pipeline import DepthOptions, run_depth
     from mcfx.workspace import Workspace
 
     OUT.mkdir(exist_ok=True)
