@@ -448,11 +448,18 @@ def _weights_id(path) -> dict:
     return {"path": str(p.resolve()), "bytes": st.st_size, "mtime": int(st.st_mtime)}
 
 
-def static_cameras(width: int, height: int, n: int, fov_deg: float = 60.0) -> list[Camera]:
-    """Cameras for a clip whose camera cannot be solved: one fixed pose, the paper's 60 degree field of view."""
-    f = 0.5 * max(width, height) / np.tan(np.radians(fov_deg) / 2)
-    K = np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1]])
-    return [Camera(K, np.eye(4)) for _ in range(n)]
+def assumed_static(ws: Workspace, options: DepthOptions, problem: str):
+    """Cameras for a refused clip whose rotation cannot be solved either (e.g. frames that do not match):
+    one fixed pose at the given focal or the 60 degree prior, written to cameras.json, said in a warning."""
+    from mcfx.rotation_solve import RotationSolve, prior_focal
+
+    w, h = ws.working_size
+    given = known_focal(options, ws.source_size, ws.working_size)
+    solve = RotationSolve(given or prior_focal(w), np.repeat(np.eye(3)[None], ws.n_frames, axis=0), 0.0, w, h,
+                          "static", "given" if given else "prior",
+                          (f"the rotation solve failed ({problem}): one fixed pose is assumed",))
+    atomic_write_json(ws.path / "cameras.json", solve.to_json(ws.fps))
+    return solve
 
 
 # ------------------------------------------------------------------------------------------ the job
@@ -468,7 +475,6 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
     `engine="geometric"` (parallax depth only) such a clip raises NoParallaxError instead.
     """
     from mcfx import parallax
-    from mcfx.engines import checkpoints
     from mcfx.engines.temporal import temporal_consistency
     from mcfx.people.stage import load_keypoint_maps
 
@@ -492,9 +498,9 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
             solve = None
             try:
                 still = stage_still_cameras(ws, frames, options, progress)
-                verdict, camera_warnings = still.verdict, list(still.warnings)
             except McfxError as still_err:  # e.g. frames that cannot be matched: one assumed fixed pose
-                verdict = f"static (assumed: {still_err.problem})"
+                still = assumed_static(ws, options, still_err.problem)
+            verdict, camera_warnings = still.verdict, list(still.warnings)
             progress.message(f"cameras: {err.problem}; solved as {verdict}, depth from "
                              + ("the single-view network" if single_view_weights(options) else
                                 "the layered engine (approximate: people on a ground plane before a backdrop)"))
@@ -510,22 +516,8 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
             progress.timings["parallax"] = time.perf_counter() - t0
             cams = solve.cameras
             sparse_of = lambda i: solve.points3d[solve.observed(i)]  # noqa: E731
-        elif still is not None:
-            cams = still.cameras()
-            sparse_of = lambda i: np.zeros((0, 3))  # noqa: E731
         else:
-            w, h = ws.working_size
-            cams = static_cameras(w, h, ws.n_frames)
-            stage = ws.stage("cameras", {"static_fallback": True}, outputs=["cameras.json", "sparse.npz"])
-            if not stage.done:
-                stage.begin()
-                atomic_write_json(ws.path / "cameras.json", {
-                    "width": w, "height": h, "fps": ws.fps,
-                    "solve": {"verdict": verdict, "kind": "rotation", "focal": float(cams[0].K[0, 0]),
-                              "focal_source": "prior"},
-                    "frames": [{"index": i, "K": c.K.tolist(), "world_to_cam": c.world_to_cam.tolist(),
-                                "registered": False} for i, c in enumerate(cams)]})
-                stage.finish({"verdict": verdict})
+            cams = still.cameras()
             sparse_of = lambda i: np.zeros((0, 3))  # noqa: E731
         # a pan or a tripod shot has no C_ep: the motion source then follows the flow's dominant motion
         people = stage_people(ws, options, progress, with_motion=True, stage_name="people")
@@ -548,15 +540,12 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
         ws.save_manifest()
         written = stage_exports(ws, options.exports, progress)
         depths = [ws.load_depth(i) for i in range(ws.n_frames)]
-        consistency = None
-        if have_parallax or still is not None:
-            static = [~m for m in people]
-            consistency = temporal_consistency(depths, cams, static, gap=1)
+        consistency = temporal_consistency(depths, cams, [~m for m in people], gap=1)
         coverage = ws.manifest["stages"].get("parallax", {}).get("summary", {}).get("coverage")
         summary = DepthSummary(
             workspace=str(ws.path), frames=ws.n_frames, working_size=ws.working_size, engine=engine_name,
             verdict=verdict, frames_by_engine={engine_name: ws.n_frames}, camera_warnings=camera_warnings,
-            registered=int(solve.registered.sum()) if solve is not None else (ws.n_frames if still else 0),
+            registered=int(solve.registered.sum()) if solve is not None else ws.n_frames,
             focal_px=float(cams[0].K[0, 0]), parallax_coverage=coverage,
             temporal_consistency=consistency,
             timings_s={k: round(v, 2) for k, v in progress.timings.items()} | {

@@ -192,3 +192,21 @@ def test_static_camera_falls_back_to_the_single_view_network(tmp_path, monkeypat
     # each frame's scale is chained to its neighbours: the median depth must not jump between frames
     medians = np.median(depth.reshape(8, -1), axis=1)
     assert np.abs(np.diff(np.log(medians))).max() < 0.05
+
+
+def test_a_refused_clip_whose_rotation_cannot_be_solved_gets_one_assumed_pose(tmp_path):
+    """The last resort writes the same cameras.json as the rotation solve, a static verdict and a warning."""
+    from types import SimpleNamespace
+
+    from mcfx.pipeline import assumed_static, rotation_solve_from_json, still_verdict
+    from mcfx.rotation_solve import prior_focal
+
+    ws = SimpleNamespace(working_size=(256, 144), source_size=(1280, 720), n_frames=5, path=tmp_path, fps=25.0)
+    solve = assumed_static(ws, DepthOptions(), "frames 2 and 3 could not be matched")
+    doc = json.loads((tmp_path / "cameras.json").read_text())
+    assert still_verdict(doc) and doc["solve"]["verdict"] == "static" and len(doc["frames"]) == 5
+    back = rotation_solve_from_json(doc)
+    assert back.focal == prior_focal(256) and back.focal_source == "prior" and "could not be matched" in back.warnings[0]
+    assert np.allclose(back.rotations, np.eye(3)) and solve.cameras()[0].K[0, 0] == back.focal
+    given = assumed_static(ws, DepthOptions(focal_px=1000.0), "no matches")
+    assert given.focal == 200.0 and given.focal_source == "given"
