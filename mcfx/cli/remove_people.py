@@ -95,10 +95,7 @@ def chosen_tracks(ws, specs: tuple[str, ...]) -> list[int] | None:
             if not 0 <= frame < ws.n_frames:
                 raise McfxError(f"--people {part}: frame {frame} is outside the clip (0..{ws.n_frames - 1})",
                                 "pass a valid frame index")
-            tracks = ws.load_people_tracks(frame)
-            if tracks is None:
-                raise McfxError(f"{ws.path} has no people/tracks/ (made by an older mcfx)",
-                                "re-run `mcfx depth CLIP --force`")
+            tracks = _tracks_or_fail(ws, frame)
             (w, h), (sw, sh) = ws.working_size, ws.source_size
             u, v = int(x * w / sw), int(y * h / sh)
             if not (0 <= u < w and 0 <= v < h):
