@@ -117,7 +117,8 @@ class MediapipeSource:
     tile_min_score: a tile detection counts only from this mean landmark presence on. On real footage the
         tiles find "people" in rocks and bushes (davis2016/hike: 0.35 extra per frame, main-person IoU of the
         learned source 0.90 -> 0.83), all with presence <= 0.85 (most < 0.45), while the real people found
-        in tiles of generated clips (tune members still02 and still08) score >= 0.93.
+        in tiles of generated clips (tune members still02 and still08) score >= 0.93. Checked on clips it
+        was not chosen on (people_family members 5, 7, 9, every 3rd frame): 44 of 46 real tile finds kept.
     """
 
     max_people: int = 4
