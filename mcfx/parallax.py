@@ -525,7 +525,7 @@ def run_workspace_stage(ws, params: ParallaxParams = ParallaxParams(), n_sources
         stage.begin(force=force)
         todo = {r: s for r, s in sources_of.items() if not ws.parallax_path(r).exists()}
         for index, result in clip_parallax(frames, cameras, todo, masks, params=params, progress=progress):
-            atomic_save_npz(ws.parallax_path(index), **result.to_npz_dict())
+            atomic_save_npz(ws.parallax_path(index), compress=False, **result.to_npz_dict())
         stage.finish()
     done = [i for i in range(ws.n_frames) if ws.parallax_path(i).exists()]
     cov, cov1 = [], []

@@ -389,13 +389,13 @@ def choose_engine(options: DepthOptions):
 
     Engines get a silent progress reporter: the depth stage itself shows per-frame progress.
     """
-    from mcfx.engines import checkpoints
+    from mcfx.engines import weights_dir
 
     progress = Progress(quiet=True)
     wanted = options.engine
     path = options.weights
     if path is None and wanted in ("auto", "mannequin"):
-        path = checkpoints.find_installed(7) or checkpoints.find_installed(6)
+        path = weights_dir.find_installed(7) or weights_dir.find_installed(6)
     if wanted == "mannequin" and path is None:
         raise McfxError("no checkpoint of the paper's network is installed",
                         "run `mcfx weights install PATH|URL` or pass --weights, or use --engine geometric")
@@ -413,11 +413,11 @@ def choose_engine(options: DepthOptions):
 
 def single_view_weights(options: DepthOptions):
     """The single-view (inc_3) checkpoint to use on a clip without parallax, or None (then: layered)."""
-    from mcfx.engines import checkpoints
+    from mcfx.engines import weights_dir
 
     if options.engine not in ("auto", "mannequin"):
         return None
-    return options.weights or checkpoints.find_installed(3)
+    return options.weights or weights_dir.find_installed(3)
 
 
 def still_engine(ws: Workspace, options: DepthOptions, people: np.ndarray, cams: Sequence[Camera]):

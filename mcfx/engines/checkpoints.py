@@ -6,8 +6,7 @@ run code is refused, and every key and shape is checked against the official net
 Tolerated variants: a ``module.`` prefix (files saved from DataParallel), missing
 ``num_batches_tracked`` buffers, and a ``{"state_dict": {...}}`` wrapper.
 
-Cache: ``$MCFX_HOME/weights`` or ``~/.cache/mcfx/weights``; every function takes ``weights_dir`` to
-override both. Installed files keep their official names (``best_depth_Ours_Bilinear_inc_7_net_G.pth``)
+Cache: see `weights_dir` (``$MCFX_HOME/weights`` or ``~/.cache/mcfx/weights``). Installed files keep their official names (``best_depth_Ours_Bilinear_inc_7_net_G.pth``)
 and ``installed.json`` beside them records source, size and sha256.
 """
 
@@ -29,6 +28,8 @@ from pathlib import Path
 import torch
 
 from mcfx.engines.hourglass import SUPPORTED_INPUT_CHANNELS, HourglassModel
+from mcfx.engines.weights_dir import (  # noqa: F401 (re-exported for existing callers)
+    default_weights_dir, find_installed, official_name, resolve_weights_dir)
 from mcfx.errors import McfxError
 from mcfx.progress import Progress
 
@@ -38,28 +39,9 @@ MAX_DOWNLOAD_BYTES = 512 * 2**20  # the real files are ~21.5 MB; refuse to fill 
 _CHUNK = 1 << 20
 
 
-def official_name(num_input: int) -> str:
-    """Official file name of the checkpoint for 3 (I), 6 (IDCM) or 7 (IDCMK) input channels."""
-    if num_input not in SUPPORTED_INPUT_CHANNELS:
-        raise ValueError(f"no official checkpoint for {num_input} input channels")
-    return f"best_depth_Ours_Bilinear_inc_{num_input}_net_G.pth"
-
-
 def load_manifest(path: Path = MANIFEST_PATH) -> dict:
     """The repo's ``models/checkpoints.json`` (names, channels, public URLs; no sha256 is known)."""
     return json.loads(Path(path).read_text())
-
-
-def default_weights_dir() -> Path:
-    """``$MCFX_HOME/weights`` when MCFX_HOME is set, else ``~/.cache/mcfx/weights``."""
-    home = os.environ.get("MCFX_HOME")
-    base = Path(home).expanduser() if home else Path.home() / ".cache" / "mcfx"
-    return base / "weights"
-
-
-def resolve_weights_dir(weights_dir: str | os.PathLike | None = None) -> Path:
-    """`weights_dir` if given, else ``default_weights_dir()``."""
-    return Path(weights_dir).expanduser() if weights_dir is not None else default_weights_dir()
 
 
 @dataclass(frozen=True)
@@ -346,12 +328,6 @@ def list_installed(weights_dir: str | os.PathLike | None = None) -> list[Install
                       "source": "unknown (not installed by mcfx)", "installed_at": "unknown"}
         found.append(_record_to_installed(path, record))
     return found
-
-
-def find_installed(num_input: int, weights_dir: str | os.PathLike | None = None) -> Path | None:
-    """Path of the installed checkpoint for ``num_input`` channels, or None."""
-    path = resolve_weights_dir(weights_dir) / official_name(num_input)
-    return path if path.is_file() else None
 
 
 def installed_as_dicts(items: list[InstalledCheckpoint]) -> list[dict]:
