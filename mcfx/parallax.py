@@ -19,6 +19,8 @@ All depth is in the scene units of the cameras, so it is consistent across frame
 
 from __future__ import annotations
 
+import threading
+from collections import Counter
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -381,56 +383,99 @@ def clip_parallax(
     backend: FlowBackend | None = None,
     params: ParallaxParams = ParallaxParams(),
     progress: Progress | None = None,
+    threads: int = 1,
 ):
-    """Iterate (frame index, ParallaxDepth) for every frame in `sources_of` that has a camera.
+    """Iterate (frame index, ParallaxDepth) for every frame in `sources_of` that has a camera, in order.
 
     frames: indexable (N, H, W, 3) uint8; cameras: per frame (None = unregistered); sources_of: ref index
     -> source indices (e.g. built from pairs.json); human_masks: per frame or None. A source that leaves
     less than `params.min_pair_coverage` of the pixels valid is swapped for the frame halfway to it when
-    that does better; `ParallaxDepth.sources` lists the frames actually used.
+    that does better; `ParallaxDepth.sources` lists the frames actually used. threads: frames computed
+    side by side (`mcfx.parallel`); the results do not depend on it.
     """
+    from mcfx.parallel import map_ordered
+
     progress = progress or Progress(quiet=True)
     backend = backend or DISFlow(params.flow_preset)
     refs = sorted(sources_of)
+    for r in refs:
+        for s in sources_of[r]:
+            if cameras[r] is not None and cameras[s] is not None and \
+                    np.asarray(frames[s]).shape[:2] != np.asarray(frames[r]).shape[:2]:
+                raise ValueError(f"frame {s} differs in size from frame {r}")
     # Flow a -> b of ref a is the backward flow of ref b when b uses a as a source (symmetric pairs are
-    # the rule), so keep flows that a later reference can reuse and drop them once it has passed.
-    cache: dict[tuple[int, int], np.ndarray] = {}
-    uses = {(s, r) for r in refs for s in sources_of[r]}  # (source, reference)
+    # the rule): computed once, kept until every reference that needs it has had it.
+    wanted = Counter()
+    for r in refs:
+        if cameras[r] is not None:
+            for s in sources_of[r]:
+                if cameras[s] is not None:
+                    wanted[(r, s)] += 1
+                    wanted[(s, r)] += 1
+    flows = _FlowMemo(lambda a, b: backend.flow(frames[a], frames[b]), wanted)
 
-    def flow(a: int, b: int, r: int) -> np.ndarray:
-        f = cache.pop((a, b), None)
-        if f is None:
-            f = backend.flow(frames[a], frames[b])
-        other = b if a == r else a
-        if other > r and (r, other) in uses:  # the later reference `other` will need this flow again
-            cache[(a, b)] = f
-        return f
+    def one(r: int) -> ParallaxDepth | None:
+        srcs = [s for s in sources_of[r] if cameras[s] is not None]
+        if cameras[r] is None or not srcs:
+            return None
+        pairs, used = [], []
+        for s in srcs:
+            pair, s_used = pair_parallax(cameras[r], cameras[s], flows.get(r, s), flows.get(s, r), params), s
+            half = r + (s - r) // 2
+            if (_valid_fraction(pair, params) < params.min_pair_coverage and abs(s - r) >= 2
+                    and cameras[half] is not None and half not in srcs and half not in used):
+                alt = pair_parallax(cameras[r], cameras[half], flows.get(r, half), flows.get(half, r), params)
+                if _valid_fraction(alt, params) > _valid_fraction(pair, params):
+                    pair, s_used = alt, half
+            pairs.append(pair)
+            used.append(s_used)
+        mask = None if human_masks is None or human_masks[r] is None else np.asarray(human_masks[r]) > 0
+        return combine_pairs(pairs, used, mask, params)
 
     with progress.stage("parallax", total=len(refs)) as tick:
-        for r in refs:
-            srcs = [s for s in sources_of[r] if cameras[s] is not None]
-            if cameras[r] is None or not srcs:
-                tick.advance()
-                continue
-            for s in srcs:
-                if np.asarray(frames[s]).shape[:2] != np.asarray(frames[r]).shape[:2]:
-                    raise ValueError(f"frame {s} differs in size from frame {r}")
-            pairs, used = [], []
-            for s in srcs:
-                pair, s_used = pair_parallax(cameras[r], cameras[s], flow(r, s, r), flow(s, r, r), params), s
-                half = r + (s - r) // 2
-                if (_valid_fraction(pair, params) < params.min_pair_coverage and abs(s - r) >= 2
-                        and cameras[half] is not None and half not in srcs and half not in used):
-                    alt = pair_parallax(cameras[r], cameras[half], flow(r, half, r), flow(half, r, r), params)
-                    if _valid_fraction(alt, params) > _valid_fraction(pair, params):
-                        pair, s_used = alt, half
-                pairs.append(pair)
-                used.append(s_used)
-            mask = None if human_masks is None or human_masks[r] is None else np.asarray(human_masks[r]) > 0
-            for key in [k for k in cache if max(k) <= r]:
-                del cache[key]
-            yield r, combine_pairs(pairs, used, mask, params)
+        for r, result in zip(refs, map_ordered(one, refs, threads)):
+            if result is not None:
+                yield r, result
             tick.advance()
+
+
+class _FlowMemo:
+    """Flows shared between worker threads: each (a, b) computed once, by whichever thread asks first,
+    and dropped after its `wanted` number of uses (1 for flows nobody announced)."""
+
+    def __init__(self, compute, wanted: Counter):
+        self._compute = compute
+        self._left = Counter(wanted)
+        self._entries: dict[tuple[int, int], tuple[threading.Event, list]] = {}
+        self._lock = threading.Lock()
+
+    def get(self, a: int, b: int) -> np.ndarray:
+        key = (a, b)
+        with self._lock:
+            entry = self._entries.get(key)
+            owner = entry is None
+            if owner:
+                entry = self._entries[key] = (threading.Event(), [])
+        done, box = entry
+        if owner:
+            try:
+                box.append(self._compute(a, b))
+            except BaseException as err:  # waiting threads must not hang: they re-raise it
+                box.append(err)
+                raise
+            finally:
+                done.set()
+        else:
+            done.wait()
+        value = box[0]
+        with self._lock:
+            self._left[key] -= 1
+            if self._left[key] <= 0:
+                self._entries.pop(key, None)
+                del self._left[key]
+        if isinstance(value, BaseException):
+            raise value
+        return value
 
 
 def preview_frame(rgb: np.ndarray, result: ParallaxDepth,
@@ -473,10 +518,11 @@ def sources_from_pairs(pairs: Sequence[dict], n_sources: int) -> dict[int, list[
 
 def run_workspace_stage(ws, params: ParallaxParams = ParallaxParams(), n_sources: int = 3, force: bool = False,
                         preview: bool = False, progress: Progress | None = None,
-                        mask_stage: str = "people_initial") -> dict:
+                        mask_stage: str = "people_initial", threads: int = 1) -> dict:
     """The parallax stage on a clip workspace: reads frames, cameras.json, pairs.json (and person masks when
     the people stage `mask_stage` is complete), writes parallax/%05d.npz (resuming frame by frame) and optionally
-    parallax_preview.mp4. Returns a summary dict (frames, coverage, coverage_single, preview)."""
+    parallax_preview.mp4. Returns a summary dict (frames, coverage, coverage_single, preview). threads: see
+    `clip_parallax`."""
     from dataclasses import asdict
 
     from mcfx.errors import McfxError
@@ -524,7 +570,8 @@ def run_workspace_stage(ws, params: ParallaxParams = ParallaxParams(), n_sources
     else:
         stage.begin(force=force)
         todo = {r: s for r, s in sources_of.items() if not ws.parallax_path(r).exists()}
-        for index, result in clip_parallax(frames, cameras, todo, masks, params=params, progress=progress):
+        for index, result in clip_parallax(frames, cameras, todo, masks, params=params, progress=progress,
+                                           threads=threads):
             atomic_save_npz(ws.parallax_path(index), compress=False, **result.to_npz_dict())
         stage.finish()
     done = [i for i in range(ws.n_frames) if ws.parallax_path(i).exists()]

@@ -21,6 +21,7 @@ import numpy as np
 
 from mcfx.errors import McfxError, NoParallaxError
 from mcfx.geometry import Camera
+from mcfx.parallel import resolve_threads
 from mcfx.progress import Progress
 from mcfx.workspace import Workspace, atomic_save_npy, atomic_write_json
 
@@ -45,6 +46,7 @@ class DepthOptions:
     force: bool = False
     focal_px: float | None = None  # known focal length in the source's pixels (held fixed by the camera solve)
     fov_deg: float | None = None   # ... or the lens's horizontal field of view
+    threads: int | None = None  # cores to use (None: $MCFX_THREADS, else all of them; see mcfx.parallel)
 
     def __post_init__(self) -> None:
         if self.focal_px is not None and self.fov_deg is not None:
@@ -108,7 +110,8 @@ def stage_cameras(ws: Workspace, frames: np.ndarray, masks: np.ndarray | None, o
     stage.begin(force=options.force)
     try:
         solve = cameras.solve_cameras(frames, fps=ws.fps, masks=masks, progress=progress,
-                                      options=cameras.SolveOptions(focal_px=focal))
+                                      options=cameras.SolveOptions(focal_px=focal,
+                                                                   num_threads=resolve_threads(options.threads)))
     except NoParallaxError as err:
         ws.manifest["stages"]["cameras"].update(verdict=err.problem, refusal={"problem": err.problem,
                                                                                "hint": err.hint})
@@ -202,7 +205,7 @@ def stage_people(ws: Workspace, options: DepthOptions, progress: Progress, with_
         return None
     t0 = time.perf_counter()
     run_workspace_stage(ws, mattes=options.mattes, sources=sources, force=options.force, progress=progress,
-                        stage_name=stage_name)
+                        stage_name=stage_name, threads=resolve_threads(options.threads))
     progress.timings[stage_name] = time.perf_counter() - t0
     return np.stack([ws.load_people_mask(i) for i in range(ws.n_frames)])
 
@@ -249,14 +252,15 @@ def run_cameras(clip: str | Path, out: str | Path | None = None, options: DepthO
 def stage_depth(ws: Workspace, frames: np.ndarray, cameras_: Sequence[Camera], people_masks: np.ndarray,
                 keypoint_maps: np.ndarray, sparse_points_of, engine, engine_params: dict, options: DepthOptions,
                 progress: Progress, batch: int = 4, prepare_frames: int = 24, temporal_window: int = 4,
-                temporal_tolerance: float = 0.1) -> None:
+                temporal_tolerance: float = 0.1, threads: int = 1) -> None:
     """The depth engine over every frame -> depth_engine/%05d.npy, then temporal fusion of the static scene
     over frames i +- temporal_window with the poses -> depth/%05d.npy (0: depth/ = the engine's depth).
     Resumes frame by frame. The engine first sees `prepare_frames` frames spread over the clip to fix its
-    clip-wide estimates."""
+    clip-wide estimates. threads: frames fused side by side (the engine has its own `threads`)."""
     from mcfx.engines.base import FrameInputs
     from mcfx.engines.temporal import fuse_static_depth
     from mcfx.parallax import ParallaxParams, grow_person_mask
+    from mcfx.parallel import map_ordered
 
     grow_px = ParallaxParams().human_dilate_px  # the same ring the parallax stage drops around people
 
@@ -296,8 +300,9 @@ def stage_depth(ws: Workspace, frames: np.ndarray, cameras_: Sequence[Camera], p
         sample = np.unique(np.linspace(0, ws.n_frames - 1, min(ws.n_frames, prepare_frames)).round().astype(int))
         engine.prepare([inputs_of(int(i)) for i in sample])
     with progress.stage(f"depth: {engine.name}", total=len(todo)) as tick:
-        for start in range(0, len(todo), batch):
-            inputs = [inputs_of(i) for i in todo[start:start + batch]]
+        step = batch * max(1, getattr(engine, "threads", 1))  # a batch per worker thread
+        for start in range(0, len(todo), step):
+            inputs = [inputs_of(i) for i in todo[start:start + step]]
             for frame_inputs, depth in zip(inputs, engine.predict(inputs)):
                 if depth.shape != (h, w) or not np.all(np.isfinite(depth)) or depth.min() <= 0:
                     raise RuntimeError(f"engine {engine.name} returned invalid depth for frame {frame_inputs.index}")
@@ -309,17 +314,26 @@ def stage_depth(ws: Workspace, frames: np.ndarray, cameras_: Sequence[Camera], p
             or any(j in redo for j in range(i - temporal_window, i + temporal_window + 1))]
     depths: dict[int, np.ndarray] = {}
     static: dict[int, np.ndarray] = {}
+
+    def window_of(i: int) -> range:
+        return range(max(0, i - temporal_window), min(ws.n_frames, i + temporal_window + 1))
+
+    def load_window(i: int) -> int:  # in the caller's thread, in frame order: only the windows in flight stay
+        for j in window_of(i):
+            if j not in depths:
+                depths[j] = np.load(ws.engine_depth_path(j), allow_pickle=False)
+                static[j] = ~grow_person_mask(people_masks[j], grow_px)
+        return i
+
+    def fuse_one(i: int) -> np.ndarray:
+        return fuse_static_depth(i, depths, cameras_, static, temporal_window, temporal_tolerance)
+
     with progress.stage("depth: temporal fusion", total=len(fuse)) as tick:
-        for i in fuse:
-            window = range(max(0, i - temporal_window), min(ws.n_frames, i + temporal_window + 1))
-            for j in [j for j in depths if j not in window]:  # keep only the window in memory
-                del depths[j], static[j]
-            for j in window:
-                if j not in depths:
-                    depths[j] = np.load(ws.engine_depth_path(j), allow_pickle=False)
-                    static[j] = ~grow_person_mask(people_masks[j], grow_px)
-            fused = fuse_static_depth(i, depths, cameras_, static, temporal_window, temporal_tolerance)
+        for i, fused in zip(fuse, map_ordered(fuse_one, (load_window(i) for i in fuse), threads)):
             atomic_save_npy(ws.depth_path(i), fused)
+            # frames before this window are needed by no later frame (fuse is in order)
+            for j in [j for j in depths if j < i - temporal_window]:
+                del depths[j], static[j]
             tick.advance()
     stage.finish({"engine": engine.name})
 
@@ -383,7 +397,7 @@ def stage_exports(ws: Workspace, kinds: Sequence[str], progress: Progress) -> di
 # ------------------------------------------------------------------------------------------ engines
 
 
-def choose_engine(options: DepthOptions):
+def choose_engine(options: DepthOptions, threads: int = 1):
     """The depth engine of a clip with parallax and the parameters that identify its results (for the
     cache key); `still_engine` for the others.
 
@@ -407,7 +421,7 @@ def choose_engine(options: DepthOptions):
     from mcfx.engines.weight_free import GeometricEngine, GeometricParams
 
     params = GeometricParams()
-    return GeometricEngine(params, progress=progress), {"engine": "geometric", "params": asdict(params),
+    return GeometricEngine(params, progress=progress, threads=threads), {"engine": "geometric", "params": asdict(params),
                                                           "floor": "per clip"}
 
 
@@ -480,6 +494,7 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
 
     progress = progress or Progress(quiet=True)
     started = time.perf_counter()
+    threads = resolve_threads(options.threads)
     ws = Workspace.open(clip, out, fps=options.fps, long_side=options.long_side, max_frames=options.max_frames)
     with ws.lock():
         frames = ws.frames()
@@ -505,14 +520,14 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
                              + ("the single-view network" if single_view_weights(options) else
                                 "the layered engine (approximate: people on a ground plane before a backdrop)"))
         if have_parallax:
-            engine, engine_params = choose_engine(options)
+            engine, engine_params = choose_engine(options, threads)
         # The geometric engine fits one floor for the clip from a sample of frames (SfM points seen there,
         # else D_pp; stage_depth). A floor from all SfM points at once (weight_free.floor_from_points) was
         # tried and made people's depth worse on the small synthetic clip (median error 22% -> 37%).
         if have_parallax:
             t0 = time.perf_counter()
             parallax.run_workspace_stage(ws, n_sources=options.n_sources, force=options.force, progress=progress,
-                                         mask_stage="people_initial")
+                                         mask_stage="people_initial", threads=threads)
             progress.timings["parallax"] = time.perf_counter() - t0
             cams = solve.cameras
             sparse_of = lambda i: solve.points3d[solve.observed(i)]  # noqa: E731
@@ -530,7 +545,7 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
         t0 = time.perf_counter()
         # without translation the static scene's depth is not measured: nothing to fuse over time
         stage_depth(ws, frames, cams, people, keypoints, sparse_of, engine, engine_params, options, progress,
-                    temporal_window=options.temporal_window if have_parallax else 0)
+                    temporal_window=options.temporal_window if have_parallax else 0, threads=threads)
         progress.timings["depth"] = time.perf_counter() - t0
         engine_name = engine_params["engine"] + (f"-inc{engine_params['channels']}"
                                                  if engine_params["engine"] == "mannequin" else "")

@@ -7,7 +7,7 @@ import time
 import click
 
 from mcfx.cli.common import (clip_argument, emit, fps_option, lens_options, make_progress, output_options,
-                              workspace_option)
+                              threads_option, workspace_option)
 
 
 @click.command("cameras")
@@ -15,13 +15,14 @@ from mcfx.cli.common import (clip_argument, emit, fps_option, lens_options, make
 @workspace_option
 @fps_option
 @lens_options
+@threads_option
 @click.option("--long-side", type=int, default=512, show_default=True, help="Working resolution (long side, px).")
 @click.option("--max-frames", type=int, default=None, help="Only the first N frames.")
 @click.option("--sources", "n_candidates", type=click.IntRange(1, 8), default=3, show_default=True,
               help="Source-frame candidates kept per reference frame in pairs.json.")
 @output_options
-def cameras_command(clip, workspace, fps, long_side, max_frames, n_candidates, focal_px, fov_deg, quiet, as_json,
-                    force):
+def cameras_command(clip, workspace, fps, long_side, max_frames, n_candidates, focal_px, fov_deg, threads, quiet,
+                    as_json, force):
     """Camera solve (pycolmap SfM) and keyframe pairs; says plainly when the camera does not move enough.
 
     The verdict is "trusted", "focal uncertain" (consistent poses, focal not pinned by the footage: pass
@@ -34,7 +35,7 @@ def cameras_command(clip, workspace, fps, long_side, max_frames, n_candidates, f
     start = time.perf_counter()
     progress = make_progress(quiet, as_json)
     options = DepthOptions(fps=fps, long_side=long_side, max_frames=max_frames, n_sources=n_candidates,
-                           force=force, focal_px=focal_px, fov_deg=fov_deg)
+                           force=force, focal_px=focal_px, fov_deg=fov_deg, threads=threads)
     ws, solve, chosen = run_cameras(clip, workspace, options, progress)
     unpaired = pairs.frames_without_pair(chosen, solve.n_frames)
     summary = {**solve.summary(), "workspace": str(ws.path), "pairs": len(chosen),

@@ -35,6 +35,11 @@ def fps_option(func):
                         help="Frame rate of an image-sequence folder (default 24).")(func)
 
 
+def threads_option(func):
+    return click.option("--threads", type=click.IntRange(1), default=None, metavar="N",
+                        help="Cores to use (default: $MCFX_THREADS, else all); results do not depend on it.")(func)
+
+
 def lens_options(func):
     """--focal / --fov: a known lens, so the camera solve holds the focal length instead of estimating it."""
     func = click.option("--fov", "fov_deg", type=float, default=None, metavar="DEG",

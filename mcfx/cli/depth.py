@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 
 from mcfx.cli.common import (clip_argument, emit, fps_option, lens_options, make_progress, output_options,
-                              workspace_option)
+                              threads_option, workspace_option)
 
 
 @click.command("depth")
@@ -30,9 +30,10 @@ from mcfx.cli.common import (clip_argument, emit, fps_option, lens_options, make
 @click.option("--max-frames", type=click.IntRange(2), default=None, help="Only the first N frames.")
 @fps_option
 @lens_options
+@threads_option
 @output_options
 def depth_command(clip, workspace, engine, weights, exports, mattes, no_learned_people, n_sources, temporal_window,
-                  long_side, max_frames, fps, focal_px, fov_deg, quiet, as_json, force):
+                  long_side, max_frames, fps, focal_px, fov_deg, threads, quiet, as_json, force):
     """Dense depth for every frame of CLIP (a video file or a folder of images), people included.
 
     Writes depth/%05d.npy (float32 z-depth in the camera solve's units) into the workspace and the
@@ -44,7 +45,8 @@ def depth_command(clip, workspace, engine, weights, exports, mattes, no_learned_
     options = DepthOptions(engine=engine, weights=weights, long_side=long_side, fps=fps, mattes=mattes,
                            learned_people=not no_learned_people, n_sources=n_sources,
                            temporal_window=temporal_window, exports=tuple(e.strip() for e in exports.split(",") if e.strip()),
-                           max_frames=max_frames, force=force, focal_px=focal_px, fov_deg=fov_deg)
+                           max_frames=max_frames, force=force, focal_px=focal_px, fov_deg=fov_deg,
+                           threads=threads)
     summary = run_depth(clip, workspace, options, make_progress(quiet, as_json))
     lines = [f"depth: {summary.frames} frames at {summary.working_size[0]}x{summary.working_size[1]} "
              f"({summary.engine}) -> {summary.workspace}/depth/",

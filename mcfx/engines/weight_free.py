@@ -36,11 +36,11 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy import ndimage
-from threadpoolctl import threadpool_limits
 
 from mcfx.engines.base import FrameInputs
 from mcfx.engines.baselines import fallback_depth
 from mcfx.geometry import Camera, transform_points
+from mcfx.parallel import map_ordered, single_threaded_libraries
 from mcfx.progress import Progress
 
 
@@ -363,7 +363,8 @@ class GeometricEngine:
     floor_plane: a known world floor plane (e.g. `floor_from_points` over the clip's SfM model) to use
     instead of fitting one per `predict` batch; `prepare` fits one (and the people's typical height)
     from a sample of the clip's frames. After each call, `last_floor` and `last_priors` (per
-    frame, one PersonPrior per person instance) say what was used, for reports and tests.
+    frame, one PersonPrior per person instance) say what was used, for reports and tests. threads: frames
+    of one `predict` call solved side by side (`mcfx.parallel`; the depth does not depend on it).
     """
 
     name = "geometric"
@@ -373,8 +374,10 @@ class GeometricEngine:
         params: GeometricParams | None = None,
         floor_plane: Plane | None = None,
         progress: Progress | None = None,
+        threads: int = 1,
     ) -> None:
         self.params = params or GeometricParams()
+        self.threads = threads
         self.floor_plane = floor_plane
         self.progress = progress or Progress(quiet=True)
         self.last_priors: list[list[PersonPrior]] = []
@@ -671,10 +674,10 @@ class GeometricEngine:
             height = self.person_height(frames, floor) if self.params.height_prior else None
         self.last_person_height = height
         # The solve is dominated by vector dot products and sparse mat-vecs of ~150k entries: multi-threaded
-        # BLAS makes those ~10x slower here (thread hand-off costs more than the work), so use one thread.
-        with self.progress.stage("depth (geometric)", total=len(frames)) as tick, threadpool_limits(1, "blas"):
-            for f in frames:
-                d, rep = self.predict_frame(f, floor, height)
+        # BLAS makes those ~10x slower here (thread hand-off costs more than the work), so BLAS gets one
+        # thread and the frames are solved side by side instead.
+        with self.progress.stage("depth (geometric)", total=len(frames)) as tick, single_threaded_libraries():
+            for d, rep in map_ordered(lambda f: self.predict_frame(f, floor, height), frames, self.threads):
                 out.append(d)
                 self.last_priors.append(rep)
                 tick.advance()

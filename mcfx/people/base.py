@@ -75,6 +75,8 @@ class PeopleContext:
         around them explains (see `motion.explained_by_static_scene`).
     fps: frame rate (timestamps for video-mode detectors).
     on_frame: called once per processed frame by slow sources (progress reporting); None = nothing.
+    threads: worker threads a source may use for frame-by-frame work (`mcfx.parallel`); results must not
+        depend on it.
     """
 
     epipolar_confidence: Sequence[np.ndarray | None] | None = None
@@ -82,6 +84,7 @@ class PeopleContext:
     scene_depth: Sequence[np.ndarray | None] | None = None
     fps: float = 24.0
     on_frame: Callable[[], None] | None = None
+    threads: int = 1
 
     def frame_done(self) -> None:
         if self.on_frame is not None:

@@ -17,9 +17,10 @@ from __future__ import annotations
 import importlib.util
 import io
 import os
+import queue
 import sys
 import zipfile
-from contextlib import ExitStack, contextmanager, nullcontext
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
@@ -29,6 +30,7 @@ import cv2
 import numpy as np
 
 from mcfx.errors import McfxError
+from mcfx.parallel import map_ordered
 from mcfx.people.base import PeopleContext, Person, SourceResult
 from mcfx.people.keypoints import from_blazepose
 
@@ -152,25 +154,48 @@ class MediapipeSource:
             base_options=BaseOptions(model_asset_buffer=pose_bundle()), running_mode=vision.RunningMode.IMAGE,
             num_poses=self.max_people, output_segmentation_masks=True,
             min_pose_detection_confidence=self.min_detection, min_pose_presence_confidence=self.min_detection)
+        threads = max(1, context.threads)
         with ExitStack() as stack:
             with _native_stderr_silenced():
                 landmarker = stack.enter_context(vision.PoseLandmarker.create_from_options(options))
-                second = stack.enter_context(vision.PoseLandmarker.create_from_options(again))
-            for i, rgb in enumerate(frames):
-                rgb = np.ascontiguousarray(rgb[..., :3])
+                # One image-mode landmarker per worker thread (a landmarker is not to be shared between
+                # threads); image mode keeps no state, so which worker runs a frame does not matter.
+                idle: queue.SimpleQueue = queue.SimpleQueue()
+                for _ in range(threads):
+                    idle.put(stack.enter_context(vision.PoseLandmarker.create_from_options(again)))
+
+            def tracked(i: int):
+                """The video-mode tracking pass: in frame order, in the caller's thread."""
+                rgb = np.ascontiguousarray(frames[i][..., :3])
                 image = mp.Image(image_format=mp.ImageFormat.SRGB, data=rgb)
-                # The first inferences print more start-up lines.
-                with _native_stderr_silenced() if i < 3 else nullcontext():
-                    found = self._detect(landmarker, second, image, rgb, int(round(i * step_ms)), h, w)
+                return rgb, self._people(landmarker.detect_for_video(image, int(round(i * step_ms))), h, w)
+
+            def completed(item) -> list[Person]:
+                """The frame-by-frame passes (painted-out frame, tiles), on any worker thread."""
+                rgb, found = item
+                second = idle.get()
+                try:
+                    return self._more_people(second, rgb, found, h, w)
+                finally:
+                    idle.put(second)
+
+            # The first inferences print more start-up lines: silence fd 2 (from this thread only, so that
+            # no two threads swap it) until the first frames are done.
+            quiet = stack.enter_context(ExitStack())
+            quiet.enter_context(_native_stderr_silenced())
+            for i, found in enumerate(map_ordered(completed, (tracked(i) for i in range(len(frames))), threads)):
                 people.append(tuple(found))
                 context.frame_done()
+                if i == 2:
+                    quiet.close()
+            quiet.close()
         return SourceResult(self.name, tuple(people), h, w)
 
-    def _detect(self, landmarker, second, image, rgb: np.ndarray, ms: int, h: int, w: int) -> list[Person]:
-        """People of one frame: the tracking pass, then (optionally) the pass with them painted out."""
+    def _more_people(self, second, rgb: np.ndarray, found: list[Person], h: int, w: int) -> list[Person]:
+        """A frame's people after the tracking pass: the pass with them painted out (optional), then tiles."""
         import mediapipe as mp
 
-        found = self._people(landmarker.detect_for_video(image, ms), h, w)
+        found = list(found)
         if self.second_pass and found:
             hidden, painted = self._paint_out(rgb, found)
             more = self._people(second.detect(mp.Image(image_format=mp.ImageFormat.SRGB, data=painted)), h, w)

@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 
 from mcfx.errors import McfxError
+from mcfx.parallel import map_ordered
 from mcfx.people.base import PeopleContext, Person, SourceResult
 
 EPIPOLAR_T = 2.0  # e_t of the official code, px
@@ -123,14 +124,16 @@ class MotionSource:
         h, w = frames[0].shape[:2]
         check = context.cameras is not None and context.scene_depth is not None
         grey = grey_frames(frames) if check else None
-        people = []
-        for t, c_ep in enumerate(maps):
-            regions = motion_regions(c_ep, self) if c_ep is not None else []
+
+        def one(t: int) -> tuple[Person, ...]:
+            regions = motion_regions(maps[t], self) if maps[t] is not None else []
             if check:
                 regions = [(m, s) for m, s in regions if not explained_by_static_scene(
                     m, t, grey, context.cameras, context.scene_depth, self.scene_gap, self.scene_ratio,
                     self.scene_max_error)]
-            people.append(tuple(Person(mask=m, score=s, source=self.name) for m, s in regions))
+            return tuple(Person(mask=m, score=s, source=self.name) for m, s in regions)
+
+        people = list(map_ordered(one, range(len(maps)), context.threads))
         return SourceResult(self.name, tuple(people), h, w, scene_checked=check)
 
 

@@ -176,7 +176,7 @@ def _mattes_key(path: Path) -> str:
 
 def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[str] = ("learned", "motion"),
                         params: CombineParams = CombineParams(), force: bool = False, preview: bool = False,
-                        progress: Progress | None = None, stage_name: str = "people") -> dict:
+                        progress: Progress | None = None, stage_name: str = "people", threads: int = 1) -> dict:
     """The people stage on a workspace: reads frames (and parallax C_ep when that stage has run), writes
     people/%05d.png + people/keypoints.json (and people_preview.mp4). Returns a summary dict.
 
@@ -184,6 +184,7 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
     maps from the flow (`FlowMotionSource`: static or panning cameras, clips the camera solve refused).
     stage_name: the manifest record (the pipeline may run a first pass, e.g. "people_initial", before
         parallax exists and the full one after; both write people/).
+    threads: worker threads for frame-by-frame work (`mcfx.parallel`); the results do not depend on it.
     """
     from mcfx.workspace import atomic_write_image, atomic_write_json, params_key
 
@@ -211,7 +212,7 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
     built = build_sources(names, mattes, progress, with_cameras=have_parallax)
     if not built:
         raise McfxError("no people source to run", "pass --mattes, or --sources learned,motion")
-    context = PeopleContext(fps=ws.fps)
+    context = PeopleContext(fps=ws.fps, threads=threads)
     if any(isinstance(s, MotionSource) for s in built):
         from mcfx.cameras import load_solve
 
@@ -222,7 +223,8 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
             d, c = pp.get("depth_unmasked", pp.get("depth")), pp.get("confidence_unmasked", pp.get("confidence"))
             depth.append(np.where(c >= 0.25, d, 0).astype(np.float32) if d is not None and c is not None else None)
         cameras = load_solve(ws.path).cameras if (ws.path / "cameras.json").exists() else None
-        context = PeopleContext(epipolar_confidence=maps, cameras=cameras, scene_depth=depth, fps=ws.fps)
+        context = PeopleContext(epipolar_confidence=maps, cameras=cameras, scene_depth=depth, fps=ws.fps,
+                                threads=threads)
     stage.begin(force=force)
     # The slow learned sources are cached apart from the stage, so a second pass (after parallax, adding the
     # motion source) or changed combination parameters do not run the detector again.
@@ -239,15 +241,18 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
                     precomputed[source.name] = source.detect(frames, replace(context, on_frame=tick.advance))
                 save_source_result(path, precomputed[source.name])
     result = run_people(frames, built, context, params, progress, precomputed=precomputed)
+    from mcfx.parallel import map_ordered
     from mcfx.people.refine import refine_mask
 
+    def write(i: int) -> None:
+        atomic_write_image(ws.people_path(i), (result.masks[i] * 255).astype(np.uint8))
+        # the soft matte for compositors: the mask feathered onto the frame's colour edges
+        alpha, _ = refine_mask(frames[i], result.masks[i])
+        atomic_write_image(out_dir / "alpha" / f"{i:05d}.png", np.round(alpha * 255).astype(np.uint8))
+        atomic_write_image(ws.people_tracks_path(i), track_map(result.people[i], result.masks[i].shape))
+
     with progress.stage("people: write", total=n) as tick:
-        for i in range(n):
-            atomic_write_image(ws.people_path(i), (result.masks[i] * 255).astype(np.uint8))
-            # the soft matte for compositors: the mask feathered onto the frame's colour edges
-            alpha, _ = refine_mask(frames[i], result.masks[i])
-            atomic_write_image(out_dir / "alpha" / f"{i:05d}.png", np.round(alpha * 255).astype(np.uint8))
-            atomic_write_image(ws.people_tracks_path(i), track_map(result.people[i], result.masks[i].shape))
+        for _ in map_ordered(write, range(n), threads):
             tick.advance()
     atomic_write_json(out_dir / "keypoints.json", keypoints_json(result))
     summary = {
