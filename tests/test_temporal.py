@@ -61,3 +61,21 @@ def test_fusion_ignores_neighbours_that_disagree(small_synth_clip):
     fused = fuse_static_depth(i, depths, clip.cameras, static, window=2, tolerance=0.1)
     rel = np.abs(fused - clip.depth[i]) / clip.depth[i]
     assert np.median(rel[static[i]]) < 0.005
+
+
+def test_reproject_pixels_matches_the_whole_frame_projection():
+    from mcfx.geometry import Camera, backproject, project, relative_pose, reproject_pixels, transform_points
+
+    rng = np.random.default_rng(4)
+    K = np.array([[300.0, 0, 63.5], [0, 300.0, 35.5], [0, 0, 1]])
+    a = Camera(K=K, world_to_cam=np.eye(4))
+    pose = np.eye(4)
+    pose[:3, 3] = [0.2, -0.05, 0.1]
+    c, s = np.cos(0.05), np.sin(0.05)
+    pose[:3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+    b = Camera(K=K, world_to_cam=pose)
+    depth = rng.uniform(1.0, 6.0, (72, 128))
+    ys, xs = np.nonzero(rng.random((72, 128)) < 0.3)
+    u, v, z = reproject_pixels(depth, ys, xs, a, b)
+    uv, z_ref = project(transform_points(relative_pose(a, b), backproject(depth, K)[ys, xs]), K)
+    assert np.allclose(z, z_ref) and np.array_equal(u, np.round(uv[:, 0])) and np.array_equal(v, np.round(uv[:, 1]))

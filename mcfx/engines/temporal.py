@@ -20,7 +20,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from mcfx.geometry import Camera, relative_pose
+from mcfx.geometry import Camera, reproject_pixels
 
 
 def reprojection_disagreement(
@@ -46,7 +46,7 @@ def reprojection_disagreement(
         ys, xs = ys[pick], xs[pick]
     if not len(ys):
         return np.zeros(0)
-    u, v, z = _move_pixels(depth_i, ys, xs, camera_i, camera_j)
+    u, v, z = reproject_pixels(depth_i, ys, xs, camera_i, camera_j)
     ok = (z > 1e-9) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
     u, v, z = u[ok], v[ok], z[ok]
     if static_j is not None:
@@ -89,29 +89,12 @@ def temporal_consistency(
     return float(np.median(pooled)) if pooled.size else float("nan")
 
 
-def _move_pixels(depth: np.ndarray, ys: np.ndarray, xs: np.ndarray, camera_from: Camera, camera_to: Camera
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pixels (ys, xs) of a frame, at their depth, seen from another camera: rounded (u, v) int64 and z.
-
-    Only the given pixels are unprojected (component by component: 5x faster than unprojecting the whole
-    frame into an (H, W, 3) array, and the fusion calls this 8 times a frame)."""
-    K, K_to = camera_from.K, camera_to.K
-    T = relative_pose(camera_from, camera_to)
-    d = depth[ys, xs].astype(np.float64)
-    rx, ry = (xs - K[0, 2]) / K[0, 0], (ys - K[1, 2]) / K[1, 1]
-    X, Y, Z = (d * (T[k, 0] * rx + T[k, 1] * ry + T[k, 2]) + T[k, 3] for k in range(3))
-    safe_z = np.where(np.abs(Z) > 1e-12, Z, 1e-12)
-    u = np.round(K_to[0, 0] * X / safe_z + K_to[0, 2]).astype(np.int64)
-    v = np.round(K_to[1, 1] * Y / safe_z + K_to[1, 2]).astype(np.int64)
-    return u, v, Z
-
-
 def splat_depth(depth_j: np.ndarray, camera_j: Camera, camera_i: Camera, static_j: np.ndarray) -> np.ndarray:
     """Frame j's static points seen from camera i: (H, W) z-depth in i (nearest point per pixel), inf where
     no point lands. depth_j, static_j: (H, W) of frame j; both frames share the image size."""
     h, w = depth_j.shape
     ys, xs = np.nonzero(static_j & np.isfinite(depth_j) & (depth_j > 0))
-    u, v, z = _move_pixels(depth_j, ys, xs, camera_j, camera_i)
+    u, v, z = reproject_pixels(depth_j, ys, xs, camera_j, camera_i)
     ok = (z > 1e-9) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
     out = np.full(h * w, np.inf)
     np.minimum.at(out, v[ok] * w + u[ok], z[ok])  # the nearest point per pixel is what camera i sees

@@ -17,7 +17,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from mcfx.geometry import backproject, project, transform_points
+from mcfx.geometry import reproject_pixels
 from mcfx.people.base import PeopleContext, Person
 
 
@@ -46,10 +46,8 @@ def _median_cep(person: Person, c_ep: np.ndarray | None) -> float:
 def _moved_mask(mask: np.ndarray, depth: np.ndarray, cam_from, cam_to) -> np.ndarray:
     """The pixels `mask` (with z-depth `depth` on it) seen from cam_to, closed over small splat gaps."""
     h, w = mask.shape
-    pts = backproject(np.where(mask, depth, 0.0), cam_from.K)[mask]
-    world = transform_points(cam_from.cam_to_world, pts)
-    uv, z = project(transform_points(cam_to.world_to_cam, world), cam_to.K)
-    ui, vi = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
+    ys, xs = np.nonzero(mask)
+    ui, vi, z = reproject_pixels(depth, ys, xs, cam_from, cam_to)
     ok = (z > 0) & (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
     out = np.zeros((h, w), np.uint8)
     out[vi[ok], ui[ok]] = 1

@@ -154,13 +154,14 @@ def save_source_result(path: Path, result: SourceResult) -> None:
 
 def load_source_result(path: Path, name: str) -> SourceResult:
     """Inverse of `save_source_result`."""
-    with np.load(path, allow_pickle=False) as z:
+    with np.load(path, allow_pickle=False) as z:  # each z[key] reads (and inflates) the whole array again
         n, (h, w) = int(z["n_frames"]), z["size"].tolist()
-        people: list[list[Person]] = [[] for _ in range(n)]
-        for k, t in enumerate(z["frame"]):
-            mask = np.unpackbits(z["masks"][k], count=h * w).reshape(h, w).astype(bool)
-            people[int(t)].append(Person(mask=mask, joints=z["joints"][k], joint_conf=z["joint_conf"][k],
-                                         score=float(z["score"][k]), source=name))
+        frame, masks, joints, joint_conf, score = (z[k] for k in ("frame", "masks", "joints", "joint_conf", "score"))
+    people: list[list[Person]] = [[] for _ in range(n)]
+    for k, t in enumerate(frame):
+        mask = np.unpackbits(masks[k], count=h * w).reshape(h, w).astype(bool)
+        people[int(t)].append(Person(mask=mask, joints=joints[k], joint_conf=joint_conf[k], score=float(score[k]),
+                                     source=name))
     return SourceResult(name, tuple(tuple(f) for f in people), h, w)
 
 

@@ -1,0 +1,99 @@
+"""Does `mcfx depth` cost grow linearly with the clip, and its memory not at all? 60 vs 600 frames.
+
+    python benchmarks/bench_scaling.py [--seed 3] [--long 600] [--threads N] [--keep DIR]
+
+The footage is one kind: a generated 120-frame hand-held clip (two walkers, one person standing still,
+512x288, the camera moving 1.5 m per 60 frames as in every generated clip). The short clip is its first
+60 frames; the long clip plays it forwards, backwards, forwards, ... (a person filming while walking up and
+down the room) until it has `--long` frames, without repeating a frame at the turns. Each clip runs as its own
+`mcfx depth` process, from scratch, one after the other in the same run; the table gives wall time, time per
+frame, peak resident memory (the process's maxrss) and the long/short ratios, plus the stage timings.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mcfx.synth import SceneConfig, generate_clip
+from mcfx.video import VideoWriter
+
+
+def pingpong(n_base: int, n: int) -> list[int]:
+    """Frame indices 0, 1, ..., n_base - 1, n_base - 2, ..., 1, 0, 1, ... (n of them)."""
+    cycle = list(range(n_base)) + list(range(n_base - 2, 0, -1))
+    return [cycle[i % len(cycle)] for i in range(n)]
+
+
+def run_depth(video: Path, workspace: Path, threads: int | None) -> dict:
+    """`mcfx depth` in a child process: its --json summary plus wall seconds and peak RSS (MB)."""
+    cmd = [sys.executable, "-m", "mcfx", "depth", str(video), "-o", str(workspace), "--json", "--quiet"]
+    if threads:
+        cmd += ["--threads", str(threads)]
+    t0 = time.perf_counter()
+    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
+        proc = subprocess.Popen(cmd, stdout=out, stderr=err)
+        _, status, usage = os.wait4(proc.pid, 0)  # the child's own rusage: its peak RSS
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        wall = time.perf_counter() - t0
+        out.seek(0), err.seek(0)
+        out, err = out.read(), err.read()
+    if proc.returncode:
+        raise SystemExit(f"mcfx depth failed on {video}: {err.decode()[-2000:]}")
+    summary = json.loads(out)
+    summary["wall_s"] = wall
+    summary["peak_rss_mb"] = usage.ru_maxrss / 1024  # Linux: kilobytes
+    return summary
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seed", type=int, default=3)
+    parser.add_argument("--short", type=int, default=60)
+    parser.add_argument("--long", type=int, default=600)
+    parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument("--keep", type=Path, default=None, help="keep the clips and workspaces here")
+    args = parser.parse_args()
+    config = SceneConfig(n_frames=120, width=512, height=288, seed=args.seed, n_people=2, static_people=1,
+                         camera_travel=3.0)
+    clip = generate_clip(config)
+    root = args.keep or Path(tempfile.mkdtemp(prefix="mcfx_scaling_"))
+    root.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for n in (args.short, args.long):
+        video = root / f"clip{n}.mp4"
+        with VideoWriter(video, config.fps, (config.width, config.height)) as writer:
+            for i in pingpong(len(clip.frames), n):
+                writer.write(clip.frames[i])
+        summary = run_depth(video, root / f"clip{n}.mcfx", args.threads)
+        rows.append((n, summary))
+        print(f"{n} frames: {summary['wall_s']:.1f} s, peak RSS {summary['peak_rss_mb']:.0f} MB", file=sys.stderr)
+    (n0, s0), (n1, s1) = rows
+    print(f"### `mcfx depth` on {n0} and {n1} frames of one generated clip (seed {args.seed}, 512x288)\n")
+    print("| frames | wall s | s/frame | peak RSS MB | registered | parallax coverage |\n|---|---|---|---|---|---|")
+    for n, s in rows:
+        print(f"| {n} | {s['wall_s']:.1f} | {s['wall_s'] / n:.2f} | {s['peak_rss_mb']:.0f} | {s['registered']}/{n} | "
+              f"{s['parallax_coverage']:.1%} |")
+    print(f"\n{n1}/{n0} frames: time x{s1['wall_s'] / s0['wall_s']:.2f} (linear: x{n1 / n0:.1f}), "
+          f"peak RSS x{s1['peak_rss_mb'] / s0['peak_rss_mb']:.2f}\n")
+    stages = [k for k in s1["timings_s"] if k != "total"]
+    print(f"| stage | {n0} frames s | {n1} frames s | ratio |\n|---|---|---|---|")
+    for k in stages:
+        a, b = s0["timings_s"].get(k, 0.0), s1["timings_s"][k]
+        print(f"| {k} | {a:.1f} | {b:.1f} | {b / a if a > 0.05 else float('nan'):.1f} |")
+    if args.keep is None:
+        import shutil
+
+        shutil.rmtree(root, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
