@@ -28,7 +28,7 @@ import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Iterator, Sequence
 
 import cv2
 import numpy as np
@@ -356,9 +356,10 @@ class Workspace:
     def parallax_path(self, index: int) -> Path:
         return self.path / "parallax" / f"{index:05d}.npz"
 
-    def load_parallax(self, index: int) -> dict[str, np.ndarray]:
+    def load_parallax(self, index: int, keys: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+        """parallax/%05d.npz as a dict: every array, or only those of `keys` that the file has."""
         with np.load(self.parallax_path(index), allow_pickle=False) as data:
-            return {k: data[k] for k in data.files}
+            return {k: data[k] for k in data.files if keys is None or k in keys}
 
 
 def _source_bytes(clip: Path) -> int:

@@ -63,15 +63,24 @@ def extend_frozen_people(tracked: Sequence[Sequence[Person]], context: PeopleCon
     out = [list(people) for people in tracked]
     if maps is None or cams is None or depths is None:
         return out
+    # One pass over the frames (each frame's maps read once; they may be loaded from disk on demand):
+    # per sighting its median C_ep, its size and how much of it has parallax depth.
     seen: dict[int, dict[int, Person]] = {}
+    cep: dict[tuple[int, int], float] = {}
+    known_px: dict[tuple[int, int], int] = {}
     for t, people in enumerate(tracked):
+        if not any(p.track_id >= 0 for p in people):
+            continue
+        c_ep, d = maps[t], depths[t]
         for p in people:
             if p.track_id >= 0:
                 seen.setdefault(p.track_id, {})[t] = p
+                cep[p.track_id, t] = _median_cep(p, c_ep)
+                known_px[p.track_id, t] = -1 if d is None else int(np.count_nonzero(p.mask & (d > 0)))
     for track, sightings in seen.items():
         if len(sightings) < params.min_sightings:
             continue
-        ceps = [_median_cep(p, maps[t]) for t, p in sightings.items()]
+        ceps = [cep[track, t] for t in sightings]
         ceps = [c for c in ceps if np.isfinite(c)]
         if not ceps or np.median(ceps) < params.min_cep:
             continue
@@ -81,15 +90,14 @@ def extend_frozen_people(tracked: Sequence[Sequence[Person]], context: PeopleCon
         typical = float(np.median([p.mask.sum() for p in sightings.values()]))
         best = None
         for t, p in sightings.items():
-            d = depths[t]
-            if d is None or cams[t] is None:
+            if known_px[track, t] < 0 or cams[t] is None:
                 continue
-            known = p.mask & (d > 0)
             gap = abs(float(p.mask.sum()) - typical)
-            if known.sum() >= params.min_depth * p.mask.sum() and (best is None or gap < best[3]):
-                best = (t, p, known, gap)
+            if known_px[track, t] >= params.min_depth * p.mask.sum() and (best is None or gap < best[3]):
+                best = (t, p, None, gap)
         if best is None:
             continue
+        best = (best[0], best[1], best[1].mask & (depths[best[0]] > 0), best[3])
         t_ref, ref, known, _ = best
         depth = np.where(known, depths[t_ref], float(np.median(depths[t_ref][known])))
         # verified by the geometry: moved into the frames where the track was seen, the mask must land on

@@ -11,7 +11,8 @@
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, replace
+from collections.abc import Sequence as SequenceABC
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Sequence
 
@@ -175,6 +176,47 @@ def _mattes_key(path: Path) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
+class _ParallaxMaps:
+    """Per frame, C_ep and the confident D_pp (>= 0.25) of the parallax stage, read on demand with the last
+    few frames kept: a list of both for the whole clip would hold 1.2 MB a frame (700 MB for 600 frames)."""
+
+    def __init__(self, ws, keep: int = 48):
+        from functools import lru_cache
+
+        self.n = ws.n_frames
+        self._load = lru_cache(maxsize=keep)(lambda i: self._read(ws, i))
+
+    @staticmethod
+    def _read(ws, i: int) -> dict:
+        if not ws.parallax_path(i).exists():
+            return {"epipolar": None, "depth": None}
+        pp = ws.load_parallax(i, ("epipolar_confidence", "depth_unmasked", "confidence_unmasked"))
+        if "depth_unmasked" not in pp:  # a workspace from before the unmasked maps were stored
+            pp |= ws.load_parallax(i, ("depth", "confidence"))
+        d, c = pp.get("depth_unmasked", pp.get("depth")), pp.get("confidence_unmasked", pp.get("confidence"))
+        return {"epipolar": pp.get("epipolar_confidence"),
+                "depth": np.where(c >= 0.25, d, 0).astype(np.float32) if d is not None and c is not None else None}
+
+    def view(self, key: str) -> "_FrameView":
+        return _FrameView(self, key)
+
+
+@dataclass(frozen=True)
+class _FrameView(SequenceABC):
+    """One kind of `_ParallaxMaps` as a sequence indexed by frame."""
+
+    maps: _ParallaxMaps
+    key: str
+
+    def __len__(self) -> int:
+        return self.maps.n
+
+    def __getitem__(self, i: int):
+        if not -self.maps.n <= i < self.maps.n:
+            raise IndexError(i)
+        return self.maps._load(i % self.maps.n)[self.key]
+
+
 def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[str] = ("learned", "motion"),
                         params: CombineParams = CombineParams(), force: bool = False, preview: bool = False,
                         progress: Progress | None = None, stage_name: str = "people", threads: int = 1) -> dict:
@@ -217,15 +259,10 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
     if any(isinstance(s, MotionSource) for s in built):
         from mcfx.cameras import load_solve
 
-        maps, depth = [], []
-        for i in range(n):
-            pp = ws.load_parallax(i) if ws.parallax_path(i).exists() else {}
-            maps.append(pp.get("epipolar_confidence"))
-            d, c = pp.get("depth_unmasked", pp.get("depth")), pp.get("confidence_unmasked", pp.get("confidence"))
-            depth.append(np.where(c >= 0.25, d, 0).astype(np.float32) if d is not None and c is not None else None)
+        maps = _ParallaxMaps(ws)
         cameras = load_solve(ws.path).cameras if (ws.path / "cameras.json").exists() else None
-        context = PeopleContext(epipolar_confidence=maps, cameras=cameras, scene_depth=depth, fps=ws.fps,
-                                threads=threads)
+        context = PeopleContext(epipolar_confidence=maps.view("epipolar"), cameras=cameras,
+                                scene_depth=maps.view("depth"), fps=ws.fps, threads=threads)
     stage.begin(force=force)
     # The slow learned sources are cached apart from the stage, so a second pass (after parallax, adding the
     # motion source) or changed combination parameters do not run the detector again.
