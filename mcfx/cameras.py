@@ -46,12 +46,13 @@ INVALID_ID = np.iinfo(np.uint64).max  # pycolmap's INVALID_POINT3D_ID
 FOCAL_PROFILE_FACTORS = (0.7, 1.4)  # focal held at these multiples of the refit one ...
 FOCAL_PROFILE_MARGIN = 1.03         # ... must fit this much worse for the focal to count as determined
 FOCAL_FLAT_PROFILE = 1.015          # below this the footage says nothing about the focal: held at the prior
+FOCAL_PROFILE_MAX_IMAGES = 40       # a larger keyframe model's profile is measured on its middle 40 keyframes
 PRIOR_FOV_DEG = 60.0                # the paper's prior for a lens nothing else pins (horizontal field of view)
 # Chosen on the generated family (docs/cameras.md): refits whose profile rose >= 2.7 % were within 9 % of the
 # true focal (most within 3 %); profiles flatter than 0.6 % (pure sideways travel without rotation) had drifted
 # 22-62 % away, where the 60 deg prior was 22-31 % off.
 MIN_ROTATION_MATCHES = 30          # matches a wide-gap pair needs to count in the rotation test
-SOLVER_VERSION = 8  # bump when the solve changes its results (invalidates cached cameras)
+SOLVER_VERSION = 9  # bump when the solve changes its results (invalidates cached cameras)
 CAMERAS_JSON, SPARSE_NPZ = "cameras.json", "sparse.npz"
 # Grades of a delivered solve, best first. "focal uncertain": the poses are consistent but the footage does
 # not pin the focal length (depth relief scales with it); "low parallax": the camera translates little
@@ -770,7 +771,10 @@ def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, opt
     cam = rec.cameras[cam.camera_id]
     f = float(cam.params[0])
     model_error = _median_point_error(rec)
-    profile = (float("nan"), float("nan")) if known else _focal_profile(rec, cam.camera_id, ba, scratch)
+    profile = (float("nan"), float("nan"))
+    if not known:
+        profile, window_error = _focal_profile(rec, cam.camera_id, ba, scratch)
+        model_error = model_error if window_error is None else window_error
     # COLMAP pixel centres sit at +0.5; ours at integer coordinates.
     K = np.array([[f, 0, cam.params[1] - 0.5], [0, f, cam.params[2] - 0.5], [0, 0, 1.0]])
 
@@ -859,11 +863,16 @@ def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, opt
     return res
 
 
-def _focal_profile(rec, camera_id: int, ba, scratch: "_Scratch") -> tuple[float, float]:
+def _focal_profile(rec, camera_id: int, ba, scratch: "_Scratch") -> tuple[tuple[float, float], float | None]:
     """Mean reprojection errors of the keyframe model re-adjusted (poses and points) with the focal held at
     each of FOCAL_PROFILE_FACTORS x the refit focal (median over points of their reprojection error). Why:
     attempts from different starts can agree only because the refit drifts the same way; a flat profile
-    says the footage does not pin the focal."""
+    says the footage does not pin the focal.
+
+    A model of more than FOCAL_PROFILE_MAX_IMAGES keyframes (a long clip) is profiled on its middle ones
+    only, re-adjusted at the refit focal too, whose error is returned as the reference for the profile
+    (None for smaller models: their reference is the model's own error). The footage's evidence for the
+    focal is local; adjusting 150-200 keyframes three times made a 600-frame solve superlinear."""
     import pycolmap
 
     f = float(rec.cameras[camera_id].params[0])
@@ -873,9 +882,19 @@ def _focal_profile(rec, camera_id: int, ba, scratch: "_Scratch") -> tuple[float,
     held.refine_extra_params = False
     held.print_summary = False
     held.ceres.solver_options.num_threads = ba.ceres.solver_options.num_threads
+    base, factors, reference = rec, FOCAL_PROFILE_FACTORS, None
+    posed = sorted((im.name, im.frame_id) for im in rec.images.values() if im.has_pose)
+    if len(posed) > FOCAL_PROFILE_MAX_IMAGES:
+        start = (len(posed) - FOCAL_PROFILE_MAX_IMAGES) // 2
+        keep = {fid for _, fid in posed[start:start + FOCAL_PROFILE_MAX_IMAGES]}
+        base = pycolmap.Reconstruction(rec)
+        for _, fid in posed:
+            if fid not in keep:
+                base.deregister_frame(fid)  # drops its observations (and points left with one view)
+        factors = (1.0, *FOCAL_PROFILE_FACTORS)
     out = []
-    for factor in FOCAL_PROFILE_FACTORS:
-        trial = pycolmap.Reconstruction(rec)
+    for factor in factors:
+        trial = pycolmap.Reconstruction(base)
         cam = trial.cameras[camera_id]
         params = np.array(cam.params, dtype=np.float64)
         params[0] = factor * f
@@ -885,7 +904,9 @@ def _focal_profile(rec, camera_id: int, ba, scratch: "_Scratch") -> tuple[float,
             pycolmap.bundle_adjustment(trial, held)
         e = _median_point_error(trial)
         out.append(e if np.isfinite(e) else float("inf"))
-    return tuple(out)
+    if len(out) > len(FOCAL_PROFILE_FACTORS):
+        reference, out = out[0], out[1:]
+    return tuple(out), reference
 
 
 def _median_point_error(rec) -> float:

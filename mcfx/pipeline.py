@@ -23,7 +23,7 @@ from mcfx.errors import McfxError, NoParallaxError
 from mcfx.geometry import Camera
 from mcfx.parallel import resolve_threads
 from mcfx.progress import Progress
-from mcfx.workspace import Workspace, atomic_save_npy, atomic_write_json
+from mcfx.workspace import FrameSequence, Workspace, atomic_save_npy, atomic_write_json
 
 EXPORT_KINDS = ("png16", "exr", "preview", "fullres")
 ENGINES = ("auto", "geometric", "mannequin")
@@ -250,7 +250,7 @@ def run_cameras(clip: str | Path, out: str | Path | None = None, options: DepthO
 
 
 def stage_depth(ws: Workspace, frames: np.ndarray, cameras_: Sequence[Camera], people_masks: np.ndarray,
-                keypoint_maps: np.ndarray, sparse_points_of, engine, engine_params: dict, options: DepthOptions,
+                keypoint_maps: Sequence[np.ndarray], sparse_points_of, engine, engine_params: dict, options: DepthOptions,
                 progress: Progress, batch: int = 4, prepare_frames: int = 24, temporal_window: int = 4,
                 temporal_tolerance: float = 0.1, threads: int = 1) -> None:
     """The depth engine over every frame -> depth_engine/%05d.npy, then temporal fusion of the static scene
@@ -554,8 +554,8 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
         ws.manifest["frames_by_engine"] = {engine_name: list(range(ws.n_frames))}
         ws.save_manifest()
         written = stage_exports(ws, options.exports, progress)
-        depths = [ws.load_depth(i) for i in range(ws.n_frames)]
-        consistency = temporal_consistency(depths, cams, [~m for m in people], gap=1)
+        consistency = temporal_consistency(FrameSequence(ws.n_frames, ws.load_depth), cams,
+                                           FrameSequence(ws.n_frames, lambda i: ~people[i]), gap=1)
         coverage = ws.manifest["stages"].get("parallax", {}).get("summary", {}).get("coverage")
         summary = DepthSummary(
             workspace=str(ws.path), frames=ws.n_frames, working_size=ws.working_size, engine=engine_name,

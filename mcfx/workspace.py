@@ -28,6 +28,7 @@ import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from collections.abc import Sequence as SequenceABC
 from typing import Any, Iterator, Sequence
 
 import cv2
@@ -38,6 +39,24 @@ from mcfx.errors import McfxError, WorkspaceBusyError
 from mcfx.geometry import Camera
 
 MANIFEST = "manifest.json"
+
+
+class FrameSequence(SequenceABC):
+    """Per-frame arrays made on demand by `load(i)`, held by nobody: a clip-long stack of full-frame maps
+    (depth, keypoint labels) would make memory grow with the clip's length."""
+
+    def __init__(self, n: int, load):
+        self._n, self._load = int(n), load
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(self._n))]
+        if not -self._n <= i < self._n:
+            raise IndexError(f"frame {i} of {self._n}")
+        return self._load(int(i) % self._n)
 
 
 # ---------------------------------------------------------------- atomic writes

@@ -162,8 +162,29 @@ def test_static_camera_gives_no_parallax_before_solving():
 
 
 @pytest.mark.slow
-def test_synthetic_clip_every_frame_registers_and_matches_ground_truth(synth_clip):
+def test_synthetic_clip_every_frame_registers_and_matches_ground_truth(synth_clip, monkeypatch):
+    import contextlib
+    import types
+
+    import pycolmap
+
+    from mcfx import cameras
+
+    seen = []  # the keyframe models the focal profile looked at
+    full_profile = cameras._focal_profile
+    monkeypatch.setattr(cameras, "_focal_profile", lambda rec, *a: seen.append((pycolmap.Reconstruction(rec), a))
+                        or full_profile(rec, *a))
     solve = solve_cameras(synth_clip.frames, synth_clip.person_ids > 0, fps=synth_clip.fps)
+    # A long clip's profile is measured on the middle keyframes only: on this clip's model, 8 of them give
+    # the same answer (the focal is pinned) against their own re-adjusted reference error.
+    rec, (camera_id, ba, _) = seen[0]
+    args = (camera_id, ba, types.SimpleNamespace(quiet=contextlib.nullcontext))  # the solve's scratch is gone
+    full, none = full_profile(rec, *args)
+    monkeypatch.setattr(cameras, "FOCAL_PROFILE_MAX_IMAGES", 8)
+    window, reference = full_profile(rec, *args)
+    assert none is None and rec.num_reg_images() > 8 and np.isfinite(reference)
+    assert min(full) > cameras.FOCAL_PROFILE_MARGIN * cameras._median_point_error(rec)
+    assert min(window) > cameras.FOCAL_PROFILE_MARGIN * reference
     n = len(synth_clip.frames)
     assert solve.registered.all()
     err = _centre_errors(solve.cameras, synth_clip.cameras)

@@ -104,7 +104,7 @@ def test_keypoints_json_round_trip():
     doc = keypoints_json(result)
     assert doc["frames"][0]["people"][0]["track_id"] == 4 and doc["frames"][1]["people"] == []
     maps = keypoint_maps_from_json(doc, radius=2.0)
-    assert maps.shape == (2, h, w)
+    assert len(maps) == 2 and maps[0].shape == (h, w) and maps[0].dtype == np.int32
     # Rounding joints to 0.01 px can move a disk-edge pixel; everything else must agree.
     assert np.mean(maps[0] == result.keypoint_image(0, radius=2.0)) > 0.995
     assert not maps[1].any()

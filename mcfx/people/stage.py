@@ -11,8 +11,7 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence as SequenceABC
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Sequence
 
@@ -25,6 +24,7 @@ from mcfx.people.combine import CombineParams, run_people
 from mcfx.people.motion import FlowMotionSource, MotionSource
 from mcfx.people.keypoints import JOINT_LABELS, JOINT_NAMES, N_JOINTS, SKELETON, render_label_map
 from mcfx.progress import Progress
+from mcfx.workspace import FrameSequence
 
 SOURCES = ("learned", "selfie", "motion")
 # The parallax stage's C_ep is a mean over several source frames, which dilutes a violation seen in only some
@@ -53,16 +53,17 @@ def keypoints_json(result: PeopleResult) -> dict:
             "joint_labels": JOINT_LABELS.tolist(), "frames": frames}
 
 
-def keypoint_maps_from_json(doc: dict, radius: float | None = None, min_conf: float = 0.5) -> np.ndarray:
-    """Official keypoint label maps (N, H, W) int32 from a keypoints.json document (already parsed)."""
+def keypoint_maps_from_json(doc: dict, radius: float | None = None, min_conf: float = 0.5) -> FrameSequence:
+    """Official keypoint label maps from a keypoints.json document (already parsed): a sequence of (H, W)
+    int32 maps, each drawn when asked for (a stack for the whole clip would hold 0.6 MB a frame)."""
     if doc.get("format") != KEYPOINTS_FORMAT or list(doc.get("joint_names", [])) != list(JOINT_NAMES):
         raise McfxError("keypoints.json is not in the mcfx-keypoints-1 format", "re-run `mcfx people CLIP --force`")
     h, w = int(doc["height"]), int(doc["width"])
     r = default_keypoint_radius(w) if radius is None else radius
-    maps = np.zeros((len(doc["frames"]), h, w), np.int32)
-    for t, frame in enumerate(doc["frames"]):
+
+    def draw(t: int) -> np.ndarray:
         joints, confs = [], []
-        for person in frame["people"]:
+        for person in doc["frames"][t]["people"]:
             arr = np.full((N_JOINTS, 2), np.nan, np.float32)
             conf = np.zeros(N_JOINTS, np.float32)
             for j, entry in enumerate(person["joints"]):
@@ -70,8 +71,9 @@ def keypoint_maps_from_json(doc: dict, radius: float | None = None, min_conf: fl
                     arr[j], conf[j] = entry[:2], entry[2]
             joints.append(arr)
             confs.append(conf)
-        maps[t] = render_label_map(joints, confs, h, w, radius=r, min_conf=min_conf)
-    return maps
+        return render_label_map(joints, confs, h, w, radius=r, min_conf=min_conf).astype(np.int32)
+
+    return FrameSequence(len(doc["frames"]), draw)
 
 
 def draw_preview(rgb: np.ndarray, mask: np.ndarray, people) -> np.ndarray:
@@ -197,24 +199,8 @@ class _ParallaxMaps:
         return {"epipolar": pp.get("epipolar_confidence"),
                 "depth": np.where(c >= 0.25, d, 0).astype(np.float32) if d is not None and c is not None else None}
 
-    def view(self, key: str) -> "_FrameView":
-        return _FrameView(self, key)
-
-
-@dataclass(frozen=True)
-class _FrameView(SequenceABC):
-    """One kind of `_ParallaxMaps` as a sequence indexed by frame."""
-
-    maps: _ParallaxMaps
-    key: str
-
-    def __len__(self) -> int:
-        return self.maps.n
-
-    def __getitem__(self, i: int):
-        if not -self.maps.n <= i < self.maps.n:
-            raise IndexError(i)
-        return self.maps._load(i % self.maps.n)[self.key]
+    def view(self, key: str) -> FrameSequence:
+        return FrameSequence(self.n, lambda i: self._load(i)[key])
 
 
 def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[str] = ("learned", "motion"),
@@ -322,12 +308,13 @@ def track_map(people: Sequence[Person], shape: tuple[int, int]) -> np.ndarray:
     return out
 
 
-def load_keypoint_maps(ws, radius: float | None = None) -> np.ndarray:
-    """(N, H, W) int32 official keypoint label maps of a workspace (all 0 when the stage has not run)."""
+def load_keypoint_maps(ws, radius: float | None = None) -> FrameSequence:
+    """Per frame, the (H, W) int32 official keypoint label map of a workspace (all 0 when the stage has not
+    run), drawn on demand."""
     path = ws.path / "people" / "keypoints.json"
     if not path.exists():
         w, h = ws.working_size
-        return np.zeros((ws.n_frames, h, w), np.int32)
+        return FrameSequence(ws.n_frames, lambda i: np.zeros((h, w), np.int32))
     return keypoint_maps_from_json(json.loads(path.read_text()), radius=radius)
 
 
