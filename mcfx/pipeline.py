@@ -205,8 +205,9 @@ def stage_people(ws: Workspace, options: DepthOptions, progress: Progress, with_
         return None
     t0 = time.perf_counter()
     run_workspace_stage(ws, mattes=options.mattes, sources=sources, force=options.force, progress=progress,
-                        stage_name=stage_name, threads=resolve_threads(options.threads))
+                        stage_name=stage_name, threads=resolve_threads(options.threads), extras=with_motion)
     progress.timings[stage_name] = time.perf_counter() - t0
+    release_freed_memory()
     return np.stack([ws.load_people_mask(i) for i in range(ws.n_frames)])
 
 
@@ -224,7 +225,21 @@ def solve_and_pair(ws: Workspace, options: DepthOptions, progress: Progress):
         solve = stage_cameras(ws, np.asarray(frames), masks, options, progress)
     finally:
         progress.timings["cameras"] = time.perf_counter() - t0
+        release_freed_memory()
     return solve, stage_pairs(ws, solve, options, progress)
+
+
+def release_freed_memory() -> None:
+    """Hand memory that a finished stage freed back to the OS (glibc keeps freed heap pages, so the next
+    stage's peak would stack on the last one's); no-op where the C library has no malloc_trim."""
+    import ctypes
+    import gc
+
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
 
 
 def with_fallback_hint(err: NoParallaxError) -> NoParallaxError:
@@ -529,6 +544,7 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
             parallax.run_workspace_stage(ws, n_sources=options.n_sources, force=options.force, progress=progress,
                                          mask_stage="people_initial", threads=threads)
             progress.timings["parallax"] = time.perf_counter() - t0
+            release_freed_memory()
             cams = solve.cameras
             sparse_of = lambda i: solve.points3d[solve.observed(i)]  # noqa: E731
         else:

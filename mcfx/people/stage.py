@@ -205,7 +205,8 @@ class _ParallaxMaps:
 
 def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[str] = ("learned", "motion"),
                         params: CombineParams = CombineParams(), force: bool = False, preview: bool = False,
-                        progress: Progress | None = None, stage_name: str = "people", threads: int = 1) -> dict:
+                        progress: Progress | None = None, stage_name: str = "people", threads: int = 1,
+                        extras: bool = True) -> dict:
     """The people stage on a workspace: reads frames (and parallax C_ep when that stage has run), writes
     people/%05d.png + people/keypoints.json (and people_preview.mp4). Returns a summary dict.
 
@@ -214,6 +215,8 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
     stage_name: the manifest record (the pipeline may run a first pass, e.g. "people_initial", before
         parallax exists and the full one after; both write people/).
     threads: worker threads for frame-by-frame work (`mcfx.parallel`); the results do not depend on it.
+    extras: also write the soft mattes (people/alpha/) and track maps (people/tracks/); the pipeline's first
+        pass, whose masks only feed the camera solve and parallax, skips them.
     """
     from mcfx.workspace import atomic_write_image, atomic_write_json, params_key
 
@@ -270,6 +273,8 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
 
     def write(i: int) -> None:
         atomic_write_image(ws.people_path(i), (result.masks[i] * 255).astype(np.uint8))
+        if not extras:
+            return
         # the soft matte for compositors: the mask feathered onto the frame's colour edges
         alpha, _ = refine_mask(frames[i], result.masks[i])
         atomic_write_image(out_dir / "alpha" / f"{i:05d}.png", np.round(alpha * 255).astype(np.uint8))
