@@ -38,6 +38,7 @@ import numpy as np
 
 from mcfx.errors import McfxError, NoParallaxError
 from mcfx.geometry import Camera, umeyama_similarity
+from mcfx.parallel import available_cores, map_ordered
 from mcfx.progress import Progress
 
 log = logging.getLogger(__name__)
@@ -411,18 +412,24 @@ class _Scratch:
         self.options = options
         self.images = root / "images"
         self.images.mkdir()
-        for i, f in enumerate(frames):
-            cv2.imwrite(str(self.images / _name(i)), cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
         self.mask_dir: Path | None = None
         if masks is not None:
             # COLMAP ignores features where the mask image is 0; person pixels (+ a margin) -> 0.
             self.mask_dir = root / "masks"
             self.mask_dir.mkdir()
-            r = options.mask_dilate_px
-            kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
-            for i, m in enumerate(masks):
-                person = cv2.dilate(m.astype(np.uint8), kernel) if r > 0 else m.astype(np.uint8)
+        r = options.mask_dilate_px
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+
+        def write(i: int) -> None:  # PNG encoding is most of this stage's own time on a long clip
+            cv2.imwrite(str(self.images / _name(i)), cv2.cvtColor(frames[i], cv2.COLOR_RGB2BGR))
+            if self.mask_dir is not None:
+                m = masks[i].astype(np.uint8)
+                person = cv2.dilate(m, kernel) if r > 0 else m
                 cv2.imwrite(str(self.mask_dir / (_name(i) + ".png")), np.where(person > 0, 0, 255).astype(np.uint8))
+
+        threads = options.num_threads if options.num_threads > 0 else available_cores()
+        for _ in map_ordered(write, range(self.n), threads):
+            pass
         self._extracted: dict[tuple[int, bool], set[int]] = {}
         self._image_ids: dict[tuple[int, bool], dict[str, int]] = {}
         self._keypoints: dict[tuple[int, int], np.ndarray] = {}
