@@ -1,18 +1,23 @@
 """`mcfx depth` stage by stage on a generated clip: seconds per stage and per frame, plus accuracy.
 
-    python benchmarks/bench_pipeline.py [--clip seed3|demo] [--frames 60] [--size 512x288]
+    python benchmarks/bench_pipeline.py [--clip seed3|demo] [--frames 60] [--size 512x288] [--threads N]
+                                        [--profile 25]
 
 Prints a markdown table of every stage's wall time (from the pipeline's own progress timings) and the
 depth accuracy against the generator's exact ground truth (one scale for the whole clip), for the final
 `depth/` and for the engine's output before temporal fusion (`depth_engine/`), with temporal consistency
 for the next frame and for the frame 10 on. `--clip demo` is the README demo clip's scene
 (`examples/make_demo.py`), `seed3` another generated clip (two walkers, one person standing still). Timings on a
-shared 2-core machine are noisy: compare rows of one run, not numbers across runs.
+shared 2-core machine are noisy: compare rows of one run, not numbers across runs. `--profile N` runs the
+pipeline under cProfile and prints its N most expensive functions (own time) after the tables.
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
+import io
+import pstats
 import tempfile
 from pathlib import Path
 
@@ -32,6 +37,8 @@ def main() -> None:
     parser.add_argument("--size", default="512x288")
     parser.add_argument("--engine", default="geometric")
     parser.add_argument("--clip", choices=("seed3", "demo"), default="seed3")
+    parser.add_argument("--threads", type=int, default=None, help="cores for the run (default: all)")
+    parser.add_argument("--profile", type=int, default=0, metavar="N", help="print the profile's top N entries")
     args = parser.parse_args()
     width, height = (int(v) for v in args.size.split("x"))
     if args.clip == "demo":
@@ -42,7 +49,12 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         video = Path(tmp) / "clip.mp4"
         clip.write_video(video)
-        summary = run_depth(video, Path(tmp) / "ws", DepthOptions(engine=args.engine))
+        profiler = cProfile.Profile() if args.profile else None
+        if profiler:
+            profiler.enable()
+        summary = run_depth(video, Path(tmp) / "ws", DepthOptions(engine=args.engine, threads=args.threads))
+        if profiler:
+            profiler.disable()
         ws = Path(summary.workspace)
         outputs = {sub: np.stack([np.load(ws / sub / f"{i:05d}.npy") for i in range(args.frames)])
                    for sub in ("depth", "depth_engine")}
@@ -71,6 +83,11 @@ def main() -> None:
         print(f"| `{sub}/` | {np.median(rel[~people]):.2%} | {np.percentile(rel[~people], 90):.2%} | "
               f"{np.median(rel[people]):.2%} | {m.si_full:.3f} | {m.si_env:.3f} | {m.si_hum:.3f} | {m.si_intra:.3f} | "
               f"{m.si_inter:.3f} | {m.rmse:.3f} | {m.rel:.3f} | {tc[0]:.2%} / {tc[1]:.2%} |")
+    if profiler:
+        text = io.StringIO()
+        pstats.Stats(profiler, stream=text).sort_stats("tottime").print_stats(args.profile)
+        print(f"\n### Profile: top {args.profile} by own time (cProfile slows the run; read the shares)\n")
+        print("```\n" + text.getvalue().strip() + "\n```")
 
 
 def _demo_module():
