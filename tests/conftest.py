@@ -56,3 +56,29 @@ def shared_dir() -> Path:
     if not path.is_dir():
         pytest.skip(f"shared data folder not found at {path}")
     return path
+
+
+def solved_workspace_path() -> Path:
+    """A real `mcfx depth` workspace of the small generated clip (camera solve with sparse points, people,
+    parallax, geometric depth), kept under tests/.cache/ and shared by test workers under a file lock.
+    `run_depth` runs every time: it reuses the stages whose parameters are unchanged (about a second) and
+    recomputes the rest, so the workspace always matches the current pipeline's options."""
+    from mcfx.pipeline import DepthOptions, run_depth
+    from mcfx.progress import Progress
+
+    clip = cached_clip(SMALL_SYNTH_CONFIG)
+    folder = CACHE_DIR / f"workspace-{SMALL_SYNTH_CONFIG.key()}"
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(CACHE_DIR / "workspace.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        video = folder / "clip.mp4"
+        if not video.exists():
+            clip.write_video(video)
+        run_depth(video, folder / "clip.mcfx", DepthOptions(engine="geometric"), progress=Progress(quiet=True))
+    return folder / "clip.mcfx"
+
+
+@pytest.fixture(scope="session")
+def solved_workspace() -> Path:
+    """Path of the shared solved workspace (see solved_workspace_path); tests must not write into it."""
+    return solved_workspace_path()

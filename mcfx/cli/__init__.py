@@ -23,6 +23,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "stereo": ("mcfx.cli.stereo:stereo_command", "Mono-to-stereo (SBS, top-bottom, anaglyph) from depth and cameras."),
     "people": ("mcfx.cli.people:people_command", "Person masks and keypoints per frame (learned, mattes, motion)."),
     "parallax": ("mcfx.cli.parallax:parallax_command", "Depth from motion parallax (D_pp) and confidence per frame."),
+    "export": ("mcfx.cli.handoff:export_command", "Hand the camera solve to USD, glTF, Nuke .chan, COLMAP, nerfstudio."),
+    "report": ("mcfx.cli.report:report_command", "One self-contained HTML page to check a run at a glance."),
     "weights": ("mcfx.cli.weights:weights_command", "Install / list checkpoints of the paper's network (verified, user cache)."),
 }
 
