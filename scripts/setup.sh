@@ -14,6 +14,14 @@ if [ ${#need_apt[@]} -gt 0 ]; then
   $SUDO apt-get install -y --no-install-recommends "${need_apt[@]}"
 fi
 
+# Headless Chromium: the report test opens `mcfx report`'s page in a real browser (skipped without one).
+if ! command -v chromium >/dev/null 2>&1 && ! command -v chromium-browser >/dev/null 2>&1; then
+  SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+  { $SUDO apt-get install -y --no-install-recommends chromium || { $SUDO apt-get update && \
+    $SUDO apt-get install -y --no-install-recommends chromium; }; } >/dev/null 2>&1 \
+    || echo "note: chromium not installed; the report's browser test will be skipped" >&2
+fi
+
 PY=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 . .venv/bin/activate
@@ -21,7 +29,7 @@ stamp=.venv/.mcfx-installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ scripts/setup.sh -nt "$stamp" ]; then
   pip install -q --upgrade pip
   # torch is pinned in pyproject (torch==2.13.0: the CPU build; an unpinned torch pulls a CUDA build).
-  pip install -q -e '.[test]'
+  pip install -q -e '.[test,handoff,report]'
   # People detector (optional, offline weights inside the wheel). It declares numpy<2 but works with
   # numpy 2, so it is installed without its declared dependencies, plus the ones it really needs.
   pip install -q --no-deps mediapipe==0.10.21 || echo "note: mediapipe not installed; people masks will come from mattes/motion only" >&2

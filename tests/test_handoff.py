@@ -1,15 +1,15 @@
 """`mcfx export`: every hand-off format read back with its own library and checked against the solve.
 
-The round trip: read the exported file with the format's library (pxr Usd, pygltflib, pycolmap, json +
-trimesh, plain text for .chan), project the points the file holds with the camera the file holds, using
-that format's own conventions (axes, film back, pixel origin), and compare with mcfx's projection of the
-solve's sparse points through cameras.json: <= 0.5 px at several frames.
+The round trip (`mcfx.handoff.verify`): read the exported file with the format's library (pxr Usd's
+frustum, pygltflib, pycolmap's project_point, json + trimesh, plain text for .chan), project the points
+the file holds with the camera the file holds, in that format's own conventions (axes, film back, pixel
+origin), and compare with mcfx's projection of the solve's sparse points through cameras.json: <= 0.5 px
+at several frames.
 """
 
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +20,8 @@ from mcfx.cli import main
 from mcfx.geometry import project, transform_points
 from mcfx.handoff import HandoffOptions, export_handoffs
 from mcfx.handoff.scene import load_scene
+from mcfx.handoff.verify import (chan_projection, colmap_projection, gltf_projection, nerfstudio_projection,
+                                 solve_projection, usd_projection)
 
 pytestmark = pytest.mark.slow
 
@@ -34,21 +36,18 @@ def exported(solved_workspace, tmp_path_factory):
     return solved_workspace, out, summary
 
 
-def solve_projection(workspace: Path, i: int) -> tuple[np.ndarray, np.ndarray]:
-    """mcfx's own projection of the sparse points into frame i: pixels (M, 2) and z (M,)."""
-    doc = json.loads((workspace / "cameras.json").read_text())
-    frame = doc["frames"][i]
-    points = np.load(workspace / "sparse.npz")["points3d"]
-    return project(transform_points(np.asarray(frame["world_to_cam"]), points), np.asarray(frame["K"]))
-
-
-def assert_round_trip(workspace: Path, i: int, uv: np.ndarray, in_front: np.ndarray) -> float:
-    ref, z = solve_projection(workspace, i)
-    keep = (z > 0) & in_front
-    assert keep.sum() > 0.5 * len(z), f"frame {i}: only {keep.sum()} of {len(z)} points in front"
-    err = np.linalg.norm(uv[keep] - ref[keep], axis=1)
-    assert err.max() <= TOLERANCE_PX, f"frame {i}: max {err.max():.3f} px"
-    return float(err.max())
+def assert_round_trip(workspace: Path, got: dict, frames=FRAMES) -> float:
+    """got: frame -> (pixels, in front) read back from a file; compared with mcfx's own projection."""
+    assert sorted(got) == sorted(frames)
+    worst = 0.0
+    for i, (uv, front) in got.items():
+        ref, ref_front = solve_projection(workspace, i)
+        keep = front & ref_front
+        assert keep.sum() > 0.5 * len(ref), f"frame {i}: only {keep.sum()} of {len(ref)} points in front"
+        err = np.linalg.norm(uv[keep] - ref[keep], axis=1)
+        assert err.max() <= TOLERANCE_PX, f"frame {i}: max {err.max():.3f} px"
+        worst = max(worst, float(err.max()))
+    return worst
 
 
 def test_summary_and_metric_scale_against_ground_truth(exported, small_synth_clip):
@@ -68,80 +67,37 @@ def test_summary_and_metric_scale_against_ground_truth(exported, small_synth_cli
 
 
 def test_usd_round_trip(exported):
-    from pxr import Gf, Usd, UsdGeom
+    from pxr import Usd, UsdGeom
 
-    workspace, out, _ = exported
+    workspace, out, summary = exported
     stage = Usd.Stage.Open(str(out / "clip.usdc"))
     assert UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.y
-    assert stage.GetTimeCodesPerSecond() == pytest.approx(30.0)
-    camera = UsdGeom.Camera(stage.GetPrimAtPath("/mcfx/camera"))
-    points = np.array(UsdGeom.Points(stage.GetPrimAtPath("/mcfx/points")).GetPointsAttr().Get(), float)
-    w, h = 256, 144
-    for i in FRAMES:
-        frustum = camera.GetCamera(Usd.TimeCode(1 + i)).frustum  # first frame = 1
-        m = frustum.ComputeViewMatrix() * frustum.ComputeProjectionMatrix()
-        ndc = np.array([m.Transform(Gf.Vec3d(*p)) for p in points])
-        view = np.array([frustum.ComputeViewMatrix().Transform(Gf.Vec3d(*p)) for p in points])
-        uv = np.stack([(ndc[:, 0] + 1) / 2 * w - 0.5, (1 - ndc[:, 1]) / 2 * h - 0.5], axis=1)
-        assert_round_trip(workspace, i, uv, view[:, 2] < 0)  # USD cameras look down -z
+    assert stage.GetTimeCodesPerSecond() == pytest.approx(30.0) and stage.GetStartTimeCode() == 1
+    assert_round_trip(workspace, usd_projection(out / "clip.usdc", FRAMES, 256, 144, first_frame=1))
     mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/mcfx/depth_00012"))
     assert len(mesh.GetFaceVertexIndicesAttr().Get()) > 1000
-
-
-def _accessor(gltf, blob: bytes, index: int) -> np.ndarray:
-    acc = gltf.accessors[index]
-    view = gltf.bufferViews[acc.bufferView]
-    dtype = {5126: np.float32, 5121: np.uint8}[acc.componentType]
-    width = {"SCALAR": 1, "VEC3": 3, "VEC4": 4}[acc.type]
-    start = view.byteOffset + (acc.byteOffset or 0)
-    return np.frombuffer(blob, dtype, acc.count * width, start).reshape(acc.count, width)
+    # the depth mesh lies where the depth says: its vertices project back onto their pixel grid at that depth
+    verts = np.array(mesh.GetPointsAttr().Get(), float)
+    uv, front = usd_projection(out / "clip.usdc", [12], 256, 144, points=verts)[12]
+    grid = np.stack(np.meshgrid(np.arange(0, 256, 4), np.arange(0, 144, 4)), -1).reshape(-1, 2)
+    assert front.all() and np.abs(uv - grid).max() < 0.01
 
 
 def test_gltf_round_trip(exported):
     import pygltflib
-    from scipy.spatial.transform import Rotation
 
     workspace, out, _ = exported
     gltf = pygltflib.GLTF2().load(str(out / "clip.glb"))
-    blob = gltf.binary_blob()
-    camera = gltf.cameras[0].perspective
-    points = _accessor(gltf, blob, gltf.meshes[0].primitives[0].attributes.POSITION).astype(float)
-    assert gltf.meshes[0].primitives[0].mode == pygltflib.POINTS
-    channels = {c.target.path: gltf.animations[0].samplers[c.sampler] for c in gltf.animations[0].channels}
-    times = _accessor(gltf, blob, channels["translation"].input)[:, 0]
-    translation = _accessor(gltf, blob, channels["translation"].output).astype(float)
-    rotation = _accessor(gltf, blob, channels["rotation"].output).astype(float)
-    w, h = 256, 144
-    sy = 1 / math.tan(camera.yfov / 2)
-    for i in FRAMES:
-        k = int(np.argmin(np.abs(times - i / 30.0)))
-        assert times[k] == pytest.approx(i / 30.0, abs=1e-6)
-        c2w = np.eye(4)
-        c2w[:3, :3] = Rotation.from_quat(rotation[k]).as_matrix()
-        c2w[:3, 3] = translation[k]
-        cam = transform_points(np.linalg.inv(c2w), points)
-        ndc = np.stack([sy / camera.aspectRatio * cam[:, 0] / -cam[:, 2], sy * cam[:, 1] / -cam[:, 2]], axis=1)
-        uv = np.stack([(ndc[:, 0] + 1) / 2 * w - 0.5, (1 - ndc[:, 1]) / 2 * h - 0.5], axis=1)
-        assert_round_trip(workspace, i, uv, cam[:, 2] < 0)
+    assert gltf.meshes[0].primitives[0].mode == pygltflib.POINTS and gltf.asset.version == "2.0"
+    assert_round_trip(workspace, gltf_projection(out / "clip.glb", FRAMES, 256, 144, fps=30.0))
 
 
 def test_chan_round_trip(exported):
-    from scipy.spatial.transform import Rotation
-
-    workspace, out, _ = exported
+    workspace, out, summary = exported
     rows = np.loadtxt(out / "clip.chan")
-    assert rows.shape == (24, 8) and rows[0, 0] == 1
+    assert rows.shape == (24, 8) and rows[0, 0] == 1 and rows[-1, 0] == 24
     points = load_scene(workspace).points  # a .chan file holds the camera only: the export world's points
-    w, h = 256, 144
-    for i in FRAMES:
-        frame, tx, ty, tz, rx, ry, rz, vfov = rows[i]
-        c2w = np.eye(4)
-        c2w[:3, :3] = Rotation.from_euler("zxy", [rz, rx, ry], degrees=True).as_matrix()  # Nuke's ZXY
-        c2w[:3, 3] = tx, ty, tz
-        cam = transform_points(np.linalg.inv(c2w), points)
-        f = (h / 2) / math.tan(math.radians(vfov) / 2)
-        uv = np.stack([f * cam[:, 0] / -cam[:, 2] + (w - 1) / 2, -f * cam[:, 1] / -cam[:, 2] + (h - 1) / 2], axis=1)
-        assert_round_trip(workspace, int(frame) - 1, uv, cam[:, 2] < 0)
+    assert_round_trip(workspace, chan_projection(out / "clip.chan", FRAMES, 256, 144, points))
 
 
 def test_colmap_round_trip(exported):
@@ -150,13 +106,7 @@ def test_colmap_round_trip(exported):
     workspace, out, _ = exported
     rec = pycolmap.Reconstruction(str(out / "colmap" / "sparse" / "0"))
     assert rec.num_reg_images() == 24 and (out / "colmap" / "images" / "00023.jpg").exists()
-    ids = sorted(rec.points3D)
-    for i in FRAMES:
-        image = rec.images[i + 1]
-        assert image.name == f"{i:05d}.jpg"
-        uv = np.array([image.project_point(rec.points3D[p].xyz) for p in ids]) - 0.5  # COLMAP: centres at +0.5
-        cam = np.array([image.cam_from_world() * rec.points3D[p].xyz for p in ids])
-        assert_round_trip(workspace, i, uv, cam[:, 2] > 0)
+    assert_round_trip(workspace, colmap_projection(out / "colmap", FRAMES))
     # the tracks came along: COLMAP's own reprojection error of the model is the solve's (pinhole, same obs)
     solve = json.loads((workspace / "cameras.json").read_text())["solve"]
     rec.update_point_3d_errors()
@@ -165,24 +115,23 @@ def test_colmap_round_trip(exported):
 
 def test_nerfstudio_round_trip(exported):
     import cv2
-    import trimesh
 
     workspace, out, _ = exported
     folder = out / "nerfstudio"
+    assert_round_trip(workspace, nerfstudio_projection(folder, FRAMES))
     doc = json.loads((folder / "transforms.json").read_text())
-    points = np.asarray(trimesh.load(folder / doc["ply_file_path"]).vertices, float)
-    by_name = {f["file_path"]: f for f in doc["frames"]}
-    for i in FRAMES:
-        frame = by_name[f"images/{i:05d}.jpg"]
-        c2w = np.asarray(frame["transform_matrix"])
-        cam = transform_points(np.linalg.inv(c2w), points) * [1, -1, -1]  # OpenGL -> OpenCV camera axes
-        uv = np.stack([doc["fl_x"] * cam[:, 0] / cam[:, 2] + doc["cx"], doc["fl_y"] * cam[:, 1] / cam[:, 2] + doc["cy"]],
-                      axis=1) - 0.5
-        assert_round_trip(workspace, i, uv, cam[:, 2] > 0)
-        # the mask leaves out exactly the people of the workspace
+    assert len(doc["frames"]) == 24 and doc["w"] == 256 and doc["h"] == 144
+    for frame in doc["frames"][::7]:  # the masks leave out exactly the people of the workspace
+        i = int(Path(frame["file_path"]).stem)
         mask = cv2.imread(str(folder / frame["mask_path"]), cv2.IMREAD_GRAYSCALE)
         people = cv2.imread(str(workspace / "people" / f"{i:05d}.png"), cv2.IMREAD_GRAYSCALE) > 127
-        assert ((mask == 0) == people).all()
+        assert ((mask == 0) == people).all() and (folder / frame["file_path"]).exists()
+
+
+def test_export_reads_its_files_back(exported):
+    _, _, summary = exported
+    assert set(summary["round_trip"]) == set(summary["outputs"])
+    assert summary["round_trip_max_px"] <= TOLERANCE_PX
 
 
 def test_rotation_only_workspace_exports_cameras(small_synth_clip, tmp_path):

@@ -35,11 +35,12 @@ def _frames(text: str | None) -> tuple[int, ...]:
 @click.option("--depth-mesh", "depth_mesh", default=None, metavar="I[,I]",
               help="Frames whose depth map becomes a world-space mesh in the USD file.")
 @click.option("--usda", is_flag=True, help="Write USD as text (.usda) instead of binary (.usdc).")
+@click.option("--no-verify", is_flag=True, help="Skip reading the files back (round trip against the solve).")
 @click.option("--overwrite", is_flag=True, help="Replace existing outputs.")
 @click.option("-q", "--quiet", is_flag=True, help="No messages on stderr.")
 @click.option("--json", "as_json", is_flag=True, help="Print a machine-readable summary on stdout.")
 def export_command(workspace, formats, out, scale, median_depth_m, person_height_m, first_frame, depth_mesh, usda,
-                   overwrite, quiet, as_json):
+                   no_verify, overwrite, quiet, as_json):
     """Export the camera solve (animated camera, sparse points, optional depth meshes) to compositing,
     tracking, photogrammetry and NeRF tools, in each format's own axes, units and pixel conventions."""
     from mcfx.cli.common import emit
@@ -47,7 +48,7 @@ def export_command(workspace, formats, out, scale, median_depth_m, person_height
 
     options = HandoffOptions(scale=scale, median_depth_m=median_depth_m, person_height_m=person_height_m,
                              first_frame=first_frame, depth_mesh_frames=_frames(depth_mesh), usda=usda,
-                             overwrite=overwrite)
+                             overwrite=overwrite, verify=not no_verify)
     summary = export_handoffs(workspace, formats, out, options)
     if not quiet and not as_json:
         for warning in summary["warnings"]:
@@ -55,5 +56,7 @@ def export_command(workspace, formats, out, scale, median_depth_m, person_height
     emit(summary, as_json, [
         f"exported {summary['frames']} frames, {summary['points']} points ({summary['kind']} solve, "
         f"{summary['verdict']}); units: {summary['units']} (scale {summary['scale']:.4g}, {summary['scale_source']})",
-        *[f"  {fmt}: {path}" for fmt, path in summary["outputs"].items()],
+        *[f"  {fmt}: {path}" + (f"  (read back: max {summary['round_trip'][fmt]['max_px']:.3f} px from the solve)"
+                                 if summary.get("round_trip", {}).get(fmt, {}).get("max_px") is not None else "")
+          for fmt, path in summary["outputs"].items()],
     ])

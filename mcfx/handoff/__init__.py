@@ -37,7 +37,8 @@ FORMATS: dict[str, tuple[str, str]] = {
 class HandoffOptions:
     """scale / median_depth_m / person_height_m: at most one sets metric units (`scene.choose_scale`);
     first_frame: frame number of the clip's first frame in USD and .chan; depth_mesh_frames: frames whose
-    depth becomes a mesh in the USD file; depth_mesh_step: pixel step of those meshes; usda: text USD."""
+    depth becomes a mesh in the USD file; depth_mesh_step: pixel step of those meshes; usda: text USD;
+    verify: read the written files back and report their reprojection error against the solve (px)."""
 
     scale: float | None = None
     median_depth_m: float | None = None
@@ -47,6 +48,7 @@ class HandoffOptions:
     depth_mesh_step: int = 4
     usda: bool = False
     overwrite: bool = False
+    verify: bool = True  # read every file back and measure its reprojection against the solve (`verify`)
 
 
 def parse_formats(text: str | Sequence[str]) -> list[str]:
@@ -141,6 +143,14 @@ def export_handoffs(workspace: str | Path, formats: str | Sequence[str], out: st
         if created and not any(out.iterdir()):
             out.rmdir()
         raise
+    if options.verify and len(scene.points):
+        from mcfx.handoff.verify import round_trip_errors
+
+        checks = round_trip_errors(scene.workspace, summary["outputs"], scene.scale.scale,
+                                   first_frame=options.first_frame)
+        summary["round_trip"] = checks
+        summary["round_trip_max_px"] = max((c["max_px"] for c in checks.values() if c["max_px"] is not None),
+                                           default=None)
     return summary
 
 
