@@ -314,10 +314,9 @@ def build_report(workspace: str | Path, out: str | Path | None = None, every: in
     n = ws.n_frames
     cams_doc = json.loads((ws.path / "cameras.json").read_text()) if (ws.path / "cameras.json").exists() else None
     cameras = ws.load_cameras() if cams_doc is not None else None
-    frames = None
     try:
         frames = ws.frames()
-    except Exception:  # noqa: BLE001 - a workspace whose source moved still gets a report, without frames
+    except (McfxError, OSError, RuntimeError):  # the source moved and frames.npy is gone: report without frames
         frames = None
     every = every or max(1, int(np.ceil(n / max_rows)))
     indices = list(range(0, n, every))

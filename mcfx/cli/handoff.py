@@ -56,7 +56,7 @@ def export_command(workspace, formats, out, scale, median_depth_m, person_height
     emit(summary, as_json, [
         f"exported {summary['frames']} frames, {summary['points']} points ({summary['kind']} solve, "
         f"{summary['verdict']}); units: {summary['units']} (scale {summary['scale']:.4g}, {summary['scale_source']})",
-        *[f"  {fmt}: {path}" + (f"  (read back: max {summary['round_trip'][fmt]['max_px']:.3f} px from the solve)"
+        *[f"  {fmt}: {path}" + (f"  (read back: max {summary['round_trip'][fmt]['max_px']:.2g} px from the solve)"
                                  if summary.get("round_trip", {}).get(fmt, {}).get("max_px") is not None else "")
           for fmt, path in summary["outputs"].items()],
     ])
