@@ -39,6 +39,7 @@ import numpy as np
 from mcfx.errors import McfxError, NoParallaxError
 from mcfx.geometry import Camera, umeyama_similarity
 from mcfx.progress import Progress
+from mcfx.threads import configured_threads
 
 log = logging.getLogger(__name__)
 
@@ -132,7 +133,7 @@ class SolveOptions:
     focal_px: float | None = None         # a known focal length (working-resolution px): held fixed, not solved
     mask_dilate_px: int = 4               # grow person masks so features on their outline are dropped
     abs_pose_max_error_px: float = 4.0
-    num_threads: int = -1
+    num_threads: int = field(default_factory=configured_threads)  # -1: all cores (MCFX_THREADS limits it)
     seed: int = 0
 
 

@@ -1,7 +1,8 @@
 """One progress reporter for every stage: stage name, frame i/N, rate and ETA on stderr.
 
 Library code receives a `Progress` and calls `progress.stage(name, total)`; the CLI decides whether it
-prints (``--quiet`` / ``--json`` silence it). Nothing here is global.
+prints (``--quiet`` / ``--json`` silence it). Nothing here is global. A `listener` (quiet or not) hears
+every stage start, advance, end and message: `mcfx batch` uses it to show each worker's current stage.
 """
 
 from __future__ import annotations
@@ -9,7 +10,7 @@ from __future__ import annotations
 import sys
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Iterator
+from typing import Callable, Iterator
 
 from tqdm import tqdm
 
@@ -22,11 +23,14 @@ class StageTicker:
     total: int
     _bar: tqdm | None = None
     done: int = 0
+    _listener: Callable[[str, str, int, int], None] | None = None
 
     def advance(self, n: int = 1) -> None:
         self.done += n
         if self._bar is not None:
             self._bar.update(n)
+        if self._listener is not None:
+            self._listener("advance", self.name, self.done, self.total)
 
     def note(self, text: str) -> None:
         """A short status shown beside the bar (e.g. the current attempt of a solve)."""
@@ -41,6 +45,8 @@ class Progress:
     quiet: bool = False
     stream: object = field(default=None)
     timings: dict[str, float] = field(default_factory=dict)
+    # called as listener(event, name, done, total) with event "stage" | "advance" | "end" | "message"
+    listener: Callable[[str, str, int, int], None] | None = None
 
     @contextmanager
     def stage(self, name: str, total: int) -> Iterator[StageTicker]:
@@ -57,7 +63,9 @@ class Progress:
                 leave=True,
                 bar_format="{desc}: {n_fmt}/{total_fmt} {bar} {rate_fmt} ETA {remaining}{postfix}",
             )
-        ticker = StageTicker(name, total, bar)
+        ticker = StageTicker(name, total, bar, _listener=self.listener)
+        if self.listener is not None:
+            self.listener("stage", name, 0, total)
         start = time.perf_counter()
         try:
             yield ticker
@@ -65,10 +73,14 @@ class Progress:
             self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - start
             if bar is not None:
                 bar.close()
+            if self.listener is not None:
+                self.listener("end", name, ticker.done, total)
 
     def message(self, text: str) -> None:
         """A one-line status message (stage skipped from cache, verdicts)."""
         if not self.quiet:
             print(text, file=self.stream or sys.stderr, flush=True)
+        if self.listener is not None:
+            self.listener("message", text, 0, 0)
 
 

@@ -112,6 +112,25 @@ def params_key(params: dict, upstream: list[str]) -> str:
 
 # ---------------------------------------------------------------- workspace
 
+@contextmanager
+def folder_lock(folder: str | os.PathLike, what: str = "workspace") -> Iterator[None]:
+    """Exclusive lock on `folder` (its `.lock` file) for the duration; another process gets
+    WorkspaceBusyError at once. The kernel releases it when the holder dies, however it dies."""
+    folder = Path(folder)
+    f = open(folder / ".lock", "a+")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.close()
+        raise WorkspaceBusyError(f"{what} {folder} is in use by another mcfx process",
+                                 "wait for it to finish or use another -o folder") from None
+    try:
+        yield
+    finally:
+        fcntl.flock(f, fcntl.LOCK_UN)
+        f.close()
+
+
 def default_workspace_path(clip: Path) -> Path:
     """`<clip stem>.mcfx/` beside the clip; in the current folder when the clip's folder is read-only."""
     clip = Path(clip).resolve()
@@ -228,21 +247,9 @@ class Workspace:
 
     # --- locking
 
-    @contextmanager
-    def lock(self) -> Iterator[None]:
+    def lock(self):
         """Exclusive writer lock; a second process gets WorkspaceBusyError at once."""
-        f = open(self.path / ".lock", "a+")
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            f.close()
-            raise WorkspaceBusyError(f"workspace {self.path} is in use by another mcfx process",
-                                     "wait for it to finish or use another -o folder") from None
-        try:
-            yield
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
-            f.close()
+        return folder_lock(self.path, "workspace")
 
     # --- stage cache
 

@@ -7,7 +7,9 @@ To add a command, add one line to COMMANDS: name -> "module:function".
 from __future__ import annotations
 
 import importlib
+import signal
 import sys
+import threading
 
 import click
 
@@ -24,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "people": ("mcfx.cli.people:people_command", "Person masks and keypoints per frame (learned, mattes, motion)."),
     "parallax": ("mcfx.cli.parallax:parallax_command", "Depth from motion parallax (D_pp) and confidence per frame."),
     "weights": ("mcfx.cli.weights:weights_command", "Install / list checkpoints of the paper's network (verified, user cache)."),
+    "batch": ("mcfx.cli.batch:batch_command", "Run a chain of commands over many clips (folders, globs, lists); resumable."),
 }
 
 
@@ -46,14 +49,34 @@ class LazyGroup(click.Group):
     def invoke(self, ctx):
         from mcfx.errors import McfxError
 
+        previous = _terminate_as_interrupt()
         try:
             return super().invoke(ctx)
         except McfxError as err:
             click.echo(err.one_line(), err=True)
             ctx.exit(err.exit_code)
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as err:
             click.echo("interrupted: finished stages are kept; run the same command again to resume", err=True)
-            ctx.exit(130)
+            ctx.exit(143 if isinstance(err, Terminated) else 130)
+        finally:
+            if previous is not None:
+                signal.signal(signal.SIGTERM, previous)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (a scheduler or `kill` stopping the command): handled like Ctrl-C, exit 143."""
+
+
+def _terminate_as_interrupt():
+    """SIGTERM raises Terminated in the main thread, so a stopped command ends as cleanly as on Ctrl-C
+    (every write is atomic either way); returns the previous handler (None off the main thread)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def handler(signum, frame):
+        raise Terminated()
+
+    return signal.signal(signal.SIGTERM, handler)
 
 
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})

@@ -44,9 +44,36 @@ def lens_options(func):
     return func
 
 
+PROGRESS_LISTENER = "mcfx.progress_listener"  # click Context.meta key: who else hears the progress (mcfx batch)
+
+
 def make_progress(quiet: bool, as_json: bool) -> Progress:
-    """Progress goes to stderr, so it never mixes with --json on stdout; --quiet silences it."""
-    return Progress(quiet=quiet)
+    """Progress goes to stderr, so it never mixes with --json on stdout; --quiet silences it. A caller that
+    runs the command (`mcfx batch`'s worker) may put a listener in the click context's meta."""
+    if as_json:
+        native_stdout_to_stderr()
+    ctx = click.get_current_context(silent=True)
+    listener = ctx.meta.get(PROGRESS_LISTENER) if ctx is not None else None
+    return Progress(quiet=quiet, listener=listener)
+
+
+def native_stdout_to_stderr() -> None:
+    """Keep stdout for the JSON alone: what native libraries print on file descriptor 1 (OpenBLAS's
+    "Bad memory unallocation!", ffmpeg, COLMAP) goes to stderr from now on, while Python's sys.stdout keeps
+    writing to the real stdout. A no-op when stdout is not the process's descriptor 1 (tests, a batch worker
+    that captures the JSON)."""
+    import io
+    import os
+
+    try:
+        if sys.stdout.fileno() != 1 or os.path.sameopenfile(1, 2):
+            return
+    except (AttributeError, ValueError, OSError, io.UnsupportedOperation):
+        return
+    sys.stdout.flush()
+    real_stdout = os.dup(1)
+    os.dup2(2, 1)
+    sys.stdout = io.TextIOWrapper(os.fdopen(real_stdout, "wb"), encoding="utf-8", line_buffering=True)
 
 
 def emit(summary: dict, as_json: bool, human_lines: list[str]) -> None:
