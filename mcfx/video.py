@@ -78,10 +78,14 @@ def probe(path: str | os.PathLike, fps: float | None = None) -> VideoInfo:
             raise McfxError(f"{files[0]} is not a readable image", "remove or replace that file")
         return VideoInfo(path, float(fps or DEFAULT_FOLDER_FPS), first.shape[1], first.shape[0], len(files),
                          is_image_folder=True)
+    if path.stat().st_size == 0:
+        raise McfxError(f"{path} is empty (0 bytes)", "the copy or export did not finish: copy or export it again")
     result = subprocess.run([_ffmpeg_exe(), "-hide_banner", "-i", str(path)], capture_output=True, text=True)
     text = result.stderr
     video = re.search(r"Stream #\S+.*?: Video: .*?, (\d{2,5})x(\d{2,5})", text)
     if video is None:
+        if re.search(r"Stream #\S+.*?: Audio: ", text):
+            raise McfxError(f"{path} has no video stream (audio only)", "pass the video file, not its sound track")
         raise McfxError(f"{path} is not a video ffmpeg can read", "pass an mp4/mov/mkv/avi file or an image folder")
     width, height = int(video.group(1)), int(video.group(2))
     rot = re.search(r"rotation of (-?[\d.]+) degrees", text) or re.search(r"rotate\s*:\s*(-?\d+)", text)
@@ -93,21 +97,35 @@ def probe(path: str | os.PathLike, fps: float | None = None) -> VideoInfo:
     src_fps = float(rate.group(1)) if rate else float(fps or 0.0)
     if src_fps <= 0:
         raise McfxError(f"{path} has no frame rate", "pass --fps")
-    n_frames = count_frames(path)
+    n_frames, partial = decode_check(path)
     if n_frames == 0:
         raise McfxError(f"{path} has no decodable frames (empty or corrupt stream)", "re-export the clip")
+    if partial:
+        duration = re.search(r"Duration: (\d+):(\d+):([\d.]+)", text)
+        listed = ""
+        if duration:
+            seconds = int(duration.group(1)) * 3600 + int(duration.group(2)) * 60 + float(duration.group(3))
+            listed = f" of the {round(seconds * src_fps)} it lists"
+        raise McfxError(f"{path} is truncated or corrupt: only {n_frames} frames{listed} decode (partial file)",
+                        "copy or export the clip again")
     return VideoInfo(path, src_fps, width, height, n_frames, rotation, " Audio: " in text, False)
 
 
 def count_frames(path: Path) -> int:
     """Exact number of decodable frames (decodes the stream; metadata counts are unreliable)."""
-    import imageio_ffmpeg
+    return decode_check(path)[0]
 
-    try:
-        n, _ = imageio_ffmpeg.count_frames_and_secs(str(path))
-    except (RuntimeError, OSError):
-        return 0
-    return int(n)
+
+def decode_check(path: Path) -> tuple[int, bool]:
+    """(decodable frames, whether the file ends early: ffmpeg's "partial file" of a cut-off copy).
+
+    Decodes the first video stream once (metadata counts are unreliable)."""
+    cmd = [_ffmpeg_exe(), "-hide_banner", "-nostdin", "-i", str(path), "-map", "0:v:0", "-vf", "null", "-f", "null", "-"]
+    result = subprocess.run(cmd, capture_output=True, text=True, errors="replace")
+    counts = re.findall(r"frame=\s*(\d+)", result.stderr)
+    if result.returncode != 0 or not counts:
+        return 0, False
+    return int(counts[-1]), "partial file" in result.stderr
 
 
 def read_frames(

@@ -26,5 +26,7 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ scripts/setup.sh -n
   # numpy 2, so it is installed without its declared dependencies, plus the ones it really needs.
   pip install -q --no-deps mediapipe==0.10.21 || echo "note: mediapipe not installed; people masks will come from mattes/motion only" >&2
   pip install -q absl-py attrs flatbuffers 'protobuf>=4.25.3,<5' matplotlib || true
+  # Ray for `mcfx batch --ray` (an optional extra, installed here so the tests run a real local cluster)
+  pip install -q -e '.[ray]' || echo "note: ray not installed; the Ray batch test will be skipped" >&2
   touch "$stamp"
 fi

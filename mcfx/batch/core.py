@@ -26,7 +26,7 @@ from pathlib import Path
 
 from mcfx.batch.inputs import ClipInput, collect_clips
 from mcfx.batch.steps import Step, parse_steps
-from mcfx.batch.worker import DONE, FAILED, REFUSED, ClipJob, ClipResult
+from mcfx.batch.worker import DONE, FAILED, REFUSED, ClipJob, ClipResult, load_result
 from mcfx.errors import McfxError
 from mcfx.progress import Progress
 from mcfx.workspace import atomic_write_bytes, atomic_write_json, folder_lock
@@ -235,6 +235,10 @@ def run_batch(inputs: list[str] | tuple[str, ...], out: str | os.PathLike, steps
             state.rows[clip.name] = row
             row.log = str(out / clip.name / "log.txt")
             rows.append(row)
+            earlier = load_result(out / clip.name)
+            if row.status != DONE and earlier is not None and earlier.finished and earlier.status == DONE \
+                    and [s.text for s in earlier.steps] == texts:
+                row.finish(earlier)  # its worker finished just before the batch itself was stopped
             if row.status == DONE:  # finished by an earlier run (batch.json keeps "done")
                 skipped.add(clip.name)
                 continue

@@ -1,4 +1,4 @@
-"""The batch on this machine: `jobs` worker processes (`python -m mcfx.batch.worker`), one clip each.
+"""The batch on this machine: `jobs` worker processes (`python -m mcfx.batch`), one clip each.
 
 Each worker starts with its thread limit in the environment (mcfx.threads.thread_env) and its stdout and
 stderr in the clip's log. Workers die with the batch process (however it dies), so a resumed batch finds
@@ -35,7 +35,7 @@ def _start(job: ClipJob, row: ClipRow) -> _Running:
     path = job.save()
     log = open(Path(job.clip_dir) / "log.txt", "ab", buffering=0)
     env = thread_env(job.threads)
-    process = subprocess.Popen([sys.executable, "-m", "mcfx.batch.worker", str(path), "--parent", str(os.getpid())],
+    process = subprocess.Popen([sys.executable, "-m", "mcfx.batch", str(path), "--parent", str(os.getpid())],
                                stdin=subprocess.DEVNULL, stdout=log, stderr=log, env=env)
     row.status = RUNNING
     row.attempts += 1

@@ -1,7 +1,7 @@
 """One clip of a batch: its steps in order, each through its own click command, results to files.
 
 `run_clip(job)` runs in the process it is called in (a Ray task calls it directly); the local runner
-starts `python -m mcfx.batch.worker JOB` per clip, with stdout and stderr going to the clip's log. Files in
+starts `python -m mcfx.batch JOB` (this module's `main`) per clip, with stdout and stderr going to the clip's log. Files in
 the clip's folder (`<out>/<name>/`):
 
     job.json      what to run (written by the batch)
@@ -266,7 +266,7 @@ def _die_with_parent(parent: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """`python -m mcfx.batch.worker JOB.json [--parent PID]`: run one clip; exit 0 done, else the
+    """`python -m mcfx.batch JOB.json [--parent PID]`: run one clip; exit 0 done, else the
     refusing command's exit code (2, 3, ...) or 1 for a failure. The result is in result.json either way."""
     import signal
 
@@ -290,7 +290,3 @@ def main(argv: list[str] | None = None) -> int:
         print("interrupted: finished stages are kept", file=sys.stderr, flush=True)
         return 130
     return 0 if result.status == DONE else (result.exit_code or 1)
-
-
-if __name__ == "__main__":
-    sys.exit(main())
