@@ -403,7 +403,7 @@ class _Scratch:
     """Temp folder with the frames as PNG, person masks in COLMAP's mask layout, and one DB per feature setting."""
 
     def __init__(self, frames: np.ndarray, masks: np.ndarray | None, options: SolveOptions, root: Path):
-        import pycolmap
+        pycolmap = import_pycolmap()
 
         self.pycolmap = pycolmap
         self.root = root
@@ -690,7 +690,7 @@ class _Result:
 
 
 def _mapper_options(attempt: Attempt, options: SolveOptions, n_keyframes: int):
-    import pycolmap
+    pycolmap = import_pycolmap()
 
     opts = pycolmap.IncrementalPipelineOptions()
     opts.num_threads = options.num_threads
@@ -709,7 +709,7 @@ def _mapper_options(attempt: Attempt, options: SolveOptions, n_keyframes: int):
 
 
 def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, options: SolveOptions) -> _Result:
-    import pycolmap
+    pycolmap = import_pycolmap()
 
     t0 = time.perf_counter()
     n, w, h = scratch.n, scratch.w, scratch.h
@@ -865,7 +865,7 @@ def _focal_profile(rec, camera_id: int, ba, scratch: "_Scratch") -> tuple[float,
     each of FOCAL_PROFILE_FACTORS x the refit focal (median over points of their reprojection error). Why:
     attempts from different starts can agree only because the refit drifts the same way; a flat profile
     says the footage does not pin the focal."""
-    import pycolmap
+    pycolmap = import_pycolmap()
 
     f = float(rec.cameras[camera_id].params[0])
     held = pycolmap.BundleAdjustmentOptions()
@@ -1300,10 +1300,28 @@ def _failure(results: list[_Result], parallax: ParallaxCheck, options: SolveOpti
     return err
 
 
+def import_pycolmap():
+    """pycolmap, imported so that SIGTERM stays Python's: its import installs glog's failure handler, which
+    turns SIGTERM into an abort with a stack trace instead of the clean stop the CLI gives (exit 143)."""
+    import signal
+    import sys
+
+    first = "pycolmap" not in sys.modules
+    before = signal.getsignal(signal.SIGTERM) if first else None
+    import pycolmap
+
+    if before is not None:
+        try:
+            signal.signal(signal.SIGTERM, before)
+        except ValueError:  # not the main thread: nothing to restore from here
+            pass
+    return pycolmap
+
+
 def _quiet_colmap() -> None:
     """COLMAP logs every step to stderr via glog; keep only warnings."""
     try:
-        import pycolmap
+        pycolmap = import_pycolmap()
 
         pycolmap.logging.minloglevel = 2
     except Exception:  # logging control is optional

@@ -84,6 +84,9 @@ def probe(path: str | os.PathLike, fps: float | None = None) -> VideoInfo:
     text = result.stderr
     video = re.search(r"Stream #\S+.*?: Video: .*?, (\d{2,5})x(\d{2,5})", text)
     if video is None:
+        if "moov atom not found" in text:
+            raise McfxError(f"{path} is truncated or corrupt: its index (moov atom) is missing",
+                            "copy or export the clip again; a recording that was cut off cannot be read")
         if re.search(r"Stream #\S+.*?: Audio: ", text):
             raise McfxError(f"{path} has no video stream (audio only)", "pass the video file, not its sound track")
         raise McfxError(f"{path} is not a video ffmpeg can read", "pass an mp4/mov/mkv/avi file or an image folder")
@@ -149,7 +152,9 @@ def read_frames(
     try:
         with warnings.catch_warnings():  # imageio warns when rotation changes the frame size: expected
             warnings.simplefilter("ignore")
-            gen = imageio_ffmpeg.read_frames(str(path), pix_fmt="rgb24")
+            # every decoded frame once, as count_frames counts them: without passthrough ffmpeg repeats and
+            # drops frames of a variable-frame-rate clip to make a constant rate
+            gen = imageio_ffmpeg.read_frames(str(path), pix_fmt="rgb24", output_params=["-fps_mode", "passthrough"])
             meta = next(gen)
     except (RuntimeError, OSError, StopIteration) as err:
         raise McfxError(f"cannot decode {path}: {str(err).splitlines()[0] if str(err) else 'no stream'}",

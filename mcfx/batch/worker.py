@@ -177,7 +177,7 @@ def run_clip(job: ClipJob) -> ClipResult:
     """Every step of `job` not yet done, in order, stopping at the first that refuses or fails.
 
     Writes result.json after each step. KeyboardInterrupt propagates (the clip stays unfinished)."""
-    from mcfx.errors import McfxError
+    from mcfx.errors import McfxError, from_os_error
 
     folder = job.folder
     folder.mkdir(parents=True, exist_ok=True)
@@ -202,6 +202,13 @@ def run_clip(job: ClipJob) -> ClipResult:
             step.summary = run_step(argv, _StatusWriter(folder, text))
         except McfxError as err:
             step.status, step.reason, step.exit_code = REFUSED, err.one_line().removeprefix("error: "), err.exit_code
+        except OSError as err:
+            user = from_os_error(err)
+            if user is None:
+                traceback.print_exc(file=sys.stderr)
+                step.status, step.reason, step.exit_code = FAILED, f"{type(err).__name__}: {err}", 1
+            else:
+                step.status, step.reason, step.exit_code = REFUSED, user.one_line().removeprefix("error: "), 2
         except Exception as err:  # a bug or an environment problem: the traceback goes to the log
             traceback.print_exc(file=sys.stderr)
             first = str(err).strip().splitlines()[0] if str(err).strip() else ""

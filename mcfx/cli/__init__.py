@@ -47,7 +47,7 @@ class LazyGroup(click.Group):
                 formatter.write_dl(rows)
 
     def invoke(self, ctx):
-        from mcfx.errors import McfxError
+        from mcfx.errors import McfxError, from_os_error
 
         previous = _terminate_as_interrupt()
         try:
@@ -55,6 +55,12 @@ class LazyGroup(click.Group):
         except McfxError as err:
             click.echo(err.one_line(), err=True)
             ctx.exit(err.exit_code)
+        except OSError as err:  # a full disk, a read-only folder: say so in one line
+            user = from_os_error(err)
+            if user is None:
+                raise
+            click.echo(user.one_line(), err=True)
+            ctx.exit(user.exit_code)
         except KeyboardInterrupt as err:
             click.echo("interrupted: finished stages are kept; run the same command again to resume", err=True)
             ctx.exit(143 if isinstance(err, Terminated) else 130)
