@@ -67,6 +67,7 @@ class ClipRow:
     frames: int | None = None
     attempts: int = 0
     exit_code: int = 0
+    peak_rss_mb: float | None = None
     log: str = ""
 
     @classmethod
@@ -80,6 +81,7 @@ class ClipRow:
         self.seconds = result.seconds
         self.frames = result.frames if result.frames is not None else self.frames
         self.exit_code = result.exit_code
+        self.peak_rss_mb = result.peak_rss_mb
 
 
 @dataclass

@@ -79,6 +79,7 @@ class ClipResult:
     pid: int = 0              # the worker process that wrote this
     attempt: int = 1          # 2, 3, ...: the clip's earlier worker died before it finished
     finished: bool = False    # False while the worker runs (or when it died)
+    peak_rss_mb: float | None = None  # the worker process's peak resident memory (a Ray worker: over its tasks)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -166,6 +167,15 @@ def run_step(argv: list[str], listener=None) -> dict | None:
         return None
 
 
+def _peak_rss_mb() -> float | None:
+    try:
+        import resource
+
+        return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)  # Linux: KiB
+    except (ImportError, OSError):  # pragma: no cover
+        return None
+
+
 def _frames_of(job: ClipJob) -> int | None:
     try:
         return int(json.loads((Path(job.workspace) / "manifest.json").read_text())["n_frames"])
@@ -226,6 +236,7 @@ def run_clip(job: ClipJob) -> ClipResult:
             break
     result.frames = _frames_of(job)
     result.seconds = round(time.perf_counter() - start, 2)
+    result.peak_rss_mb = _peak_rss_mb()
     result.finished = True
     atomic_write_json(result_path(folder), result.as_dict())
     return result
