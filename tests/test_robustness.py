@@ -234,3 +234,18 @@ def test_interrupted_mid_stage_resumes_with_byte_identical_finished_frames(tmp_p
                            timeout=180)
     assert fresh.returncode == 0, fresh.stderr
     assert _hashes(reference / folder) == after
+
+
+def test_json_stdout_stays_clean_when_a_native_library_prints(tmp_path):
+    """OpenBLAS once printed "BLAS : Bad memory unallocation!" on stdout ahead of the JSON: with --json,
+    whatever native code writes to file descriptor 1 goes to stderr and stdout holds the JSON alone."""
+    code = ("import os\n"
+            "from mcfx.cli.common import emit, make_progress\n"
+            "make_progress(True, True)\n"
+            "os.write(1, b'BLAS : Bad memory unallocation!\\n')\n"
+            "emit({'frames': 3}, True, [])\n"
+            "os.write(1, b'at exit\\n')\n")
+    result = subprocess.run([sys.executable, "-c", code], env=mcfx_env(), capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert json.loads(result.stdout) == {"frames": 3}
+    assert "Bad memory unallocation" in result.stderr and "at exit" in result.stderr
