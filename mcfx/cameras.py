@@ -38,7 +38,7 @@ import numpy as np
 
 from mcfx.errors import McfxError, NoParallaxError
 from mcfx.geometry import Camera, umeyama_similarity
-from mcfx.parallel import available_cores, map_ordered
+from mcfx.parallel import available_cores, configured_threads, map_ordered
 from mcfx.progress import Progress
 
 log = logging.getLogger(__name__)
@@ -134,7 +134,7 @@ class SolveOptions:
     focal_px: float | None = None         # a known focal length (working-resolution px): held fixed, not solved
     mask_dilate_px: int = 4               # grow person masks so features on their outline are dropped
     abs_pose_max_error_px: float = 4.0
-    num_threads: int = -1
+    num_threads: int = field(default_factory=configured_threads)  # -1: all cores (MCFX_THREADS limits it)
     seed: int = 0
 
 
@@ -404,7 +404,7 @@ class _Scratch:
     """Temp folder with the frames as PNG, person masks in COLMAP's mask layout, and one DB per feature setting."""
 
     def __init__(self, frames: np.ndarray, masks: np.ndarray | None, options: SolveOptions, root: Path):
-        import pycolmap
+        pycolmap = import_pycolmap()
 
         self.pycolmap = pycolmap
         self.root = root
@@ -697,7 +697,7 @@ class _Result:
 
 
 def _mapper_options(attempt: Attempt, options: SolveOptions, n_keyframes: int):
-    import pycolmap
+    pycolmap = import_pycolmap()
 
     opts = pycolmap.IncrementalPipelineOptions()
     opts.num_threads = options.num_threads
@@ -716,7 +716,7 @@ def _mapper_options(attempt: Attempt, options: SolveOptions, n_keyframes: int):
 
 
 def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, options: SolveOptions) -> _Result:
-    import pycolmap
+    pycolmap = import_pycolmap()
 
     t0 = time.perf_counter()
     n, w, h = scratch.n, scratch.w, scratch.h
@@ -880,7 +880,7 @@ def _focal_profile(rec, camera_id: int, ba, scratch: "_Scratch") -> tuple[tuple[
     only, re-adjusted at the refit focal too, whose error is returned as the reference for the profile
     (None for smaller models: their reference is the model's own error). The footage's evidence for the
     focal is local; adjusting 150-200 keyframes three times made a 600-frame solve superlinear."""
-    import pycolmap
+    pycolmap = import_pycolmap()
 
     f = float(rec.cameras[camera_id].params[0])
     held = pycolmap.BundleAdjustmentOptions()
@@ -1327,10 +1327,28 @@ def _failure(results: list[_Result], parallax: ParallaxCheck, options: SolveOpti
     return err
 
 
+def import_pycolmap():
+    """pycolmap, imported so that SIGTERM stays Python's: its import installs glog's failure handler, which
+    turns SIGTERM into an abort with a stack trace instead of the clean stop the CLI gives (exit 143)."""
+    import signal
+    import sys
+
+    first = "pycolmap" not in sys.modules
+    before = signal.getsignal(signal.SIGTERM) if first else None
+    import pycolmap
+
+    if before is not None:
+        try:
+            signal.signal(signal.SIGTERM, before)
+        except ValueError:  # not the main thread: nothing to restore from here
+            pass
+    return pycolmap
+
+
 def _quiet_colmap() -> None:
     """COLMAP logs every step to stderr via glog; keep only warnings."""
     try:
-        import pycolmap
+        pycolmap = import_pycolmap()
 
         pycolmap.logging.minloglevel = 2
     except Exception:  # logging control is optional

@@ -9,6 +9,11 @@ stages never overlap; COLMAP's own thread count is set from the same number).
 The number of threads: `threads` given by the caller (`mcfx depth --threads N`), else the environment
 variable MCFX_THREADS, else every core this process may run on. Results do not depend on it: every frame
 is computed exactly as it would be alone (tests compare 1 and 2 threads bit for bit).
+
+`mcfx batch` runs several clips side by side and gives each worker a share of the cores, so that
+workers x threads <= cores: it sets MCFX_THREADS and the native libraries' own variables in a worker's
+environment before the worker starts (`thread_env`); `limit_threads` applies the same limit inside a
+process that is already running (a Ray task).
 """
 
 from __future__ import annotations
@@ -22,6 +27,9 @@ from typing import Callable, Iterable, Iterator, TypeVar
 from mcfx.errors import McfxError
 
 ENV_THREADS = "MCFX_THREADS"
+# the variables the native thread pools read when they start (OpenMP: torch, OpenCV's fallbacks; BLAS)
+NATIVE_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "VECLIB_MAXIMUM_THREADS",
+              "NUMEXPR_NUM_THREADS")
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -51,6 +59,46 @@ def resolve_threads(threads: int | None = None) -> int:
     if threads < 1:
         raise McfxError(f"{source} must be at least 1, got {threads}", "give the number of cores to use, e.g. 2")
     return int(threads)
+
+
+def configured_threads() -> int:
+    """$MCFX_THREADS as a positive int, or -1 (libraries choose: all cores) when unset or invalid: the
+    default of settings handed straight to a library (COLMAP's num_threads)."""
+    try:
+        n = int(os.environ.get(ENV_THREADS, ""))
+    except ValueError:
+        return -1
+    return n if n > 0 else -1
+
+
+def threads_per_worker(jobs: int, cores: int | None = None) -> int:
+    """Threads for each of `jobs` workers so that jobs x threads <= cores (at least 1)."""
+    cores = cores or available_cores()
+    return max(1, cores // max(1, jobs))
+
+
+def thread_env(threads: int, base: dict | None = None) -> dict:
+    """A copy of the environment `base` (default: this process's) limited to `threads` threads."""
+    env = dict(os.environ if base is None else base)
+    env[ENV_THREADS] = str(threads)
+    for name in NATIVE_ENV:
+        env[name] = str(threads)
+    return env
+
+
+def limit_threads(threads: int) -> None:
+    """Limit this running process: the environment (for libraries that start later and for
+    `resolve_threads`), BLAS/OpenMP pools, OpenCV and torch (when already imported)."""
+    import sys
+
+    import cv2
+    from threadpoolctl import threadpool_limits
+
+    os.environ.update(thread_env(threads, {}))
+    threadpool_limits(threads)
+    cv2.setNumThreads(threads)
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(threads)
 
 
 @contextmanager

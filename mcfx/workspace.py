@@ -71,6 +71,11 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
             f.write(data)
         os.chmod(tmp, default_file_mode())  # mkstemp makes 0600; outputs should get the usual permissions
         os.replace(tmp, path)
+    except OSError as err:
+        Path(tmp).unlink(missing_ok=True)
+        if err.filename is None:  # e.g. ENOSPC from write(): name the file it was for
+            raise OSError(err.errno, err.strerror, str(path)) from err
+        raise
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
@@ -132,6 +137,25 @@ def params_key(params: dict, upstream: list[str]) -> str:
 
 
 # ---------------------------------------------------------------- workspace
+
+@contextmanager
+def folder_lock(folder: str | os.PathLike, what: str = "workspace") -> Iterator[None]:
+    """Exclusive lock on `folder` (its `.lock` file) for the duration; another process gets
+    WorkspaceBusyError at once. The kernel releases it when the holder dies, however it dies."""
+    folder = Path(folder)
+    f = open(folder / ".lock", "a+")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.close()
+        raise WorkspaceBusyError(f"{what} {folder} is in use by another mcfx process",
+                                 "wait for it to finish or use another -o folder") from None
+    try:
+        yield
+    finally:
+        fcntl.flock(f, fcntl.LOCK_UN)
+        f.close()
+
 
 def default_workspace_path(clip: Path) -> Path:
     """`<clip stem>.mcfx/` beside the clip; in the current folder when the clip's folder is read-only."""
@@ -249,21 +273,9 @@ class Workspace:
 
     # --- locking
 
-    @contextmanager
-    def lock(self) -> Iterator[None]:
+    def lock(self):
         """Exclusive writer lock; a second process gets WorkspaceBusyError at once."""
-        f = open(self.path / ".lock", "a+")
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            f.close()
-            raise WorkspaceBusyError(f"workspace {self.path} is in use by another mcfx process",
-                                     "wait for it to finish or use another -o folder") from None
-        try:
-            yield
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
-            f.close()
+        return folder_lock(self.path, "workspace")
 
     # --- stage cache
 
