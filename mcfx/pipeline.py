@@ -246,6 +246,21 @@ def run_cameras(clip: str | Path, out: str | Path | None = None, options: DepthO
     return ws, solve, chosen
 
 
+def parallax_inputs(pp: dict[str, np.ndarray], human: np.ndarray, grow_px: int):
+    """An engine's parallax inputs from one `parallax/%05d.npz` (as loaded) and the frame's final person mask:
+    (D_pp with people (grown by grow_px) and C < 0.25 zeroed, its C, C_ep or None, D_pp on people or 0),
+    float32 (H, W) each. The people mask of the depth stage can differ from the one parallax was masked with."""
+    from mcfx.parallax import grow_person_mask
+
+    unmasked = pp.get("depth_unmasked", pp["depth"])
+    conf_unmasked = pp.get("confidence_unmasked", pp["confidence"])
+    valid = (unmasked > 0) & (conf_unmasked >= 0.25)
+    depth_pp = np.where(valid & ~grow_person_mask(human, grow_px), unmasked, 0).astype(np.float32)
+    conf = np.where(depth_pp > 0, conf_unmasked, 0).astype(np.float32)
+    human_pp = np.where(valid & human, unmasked, 0).astype(np.float32)
+    return depth_pp, conf, pp.get("epipolar_confidence"), human_pp
+
+
 def stage_depth(ws: Workspace, frames: np.ndarray, cameras_: Sequence[Camera], people_masks: np.ndarray,
                 keypoint_maps: np.ndarray, sparse_points_of, engine, engine_params: dict, options: DepthOptions,
                 progress: Progress, batch: int = 4, prepare_frames: int = 24, temporal_window: int = 4,
@@ -272,14 +287,7 @@ def stage_depth(ws: Workspace, frames: np.ndarray, cameras_: Sequence[Camera], p
     def inputs_of(i: int) -> FrameInputs:
         human = people_masks[i]
         if ws.parallax_path(i).exists():
-            pp = ws.load_parallax(i)
-            unmasked = pp.get("depth_unmasked", pp["depth"])
-            conf_unmasked = pp.get("confidence_unmasked", pp["confidence"])
-            valid = (unmasked > 0) & (conf_unmasked >= 0.25)
-            depth_pp = np.where(valid & ~grow_person_mask(human, grow_px), unmasked, 0).astype(np.float32)
-            conf = np.where(depth_pp > 0, conf_unmasked, 0).astype(np.float32)
-            c_ep = pp.get("epipolar_confidence")
-            human_pp = np.where(valid & human, unmasked, 0).astype(np.float32)
+            depth_pp, conf, c_ep, human_pp = parallax_inputs(ws.load_parallax(i), human, grow_px)
         else:
             depth_pp = np.zeros((h, w), np.float32)
             conf = np.zeros((h, w), np.float32)

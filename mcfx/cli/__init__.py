@@ -23,6 +23,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "stereo": ("mcfx.cli.stereo:stereo_command", "Mono-to-stereo (SBS, top-bottom, anaglyph) from depth and cameras."),
     "people": ("mcfx.cli.people:people_command", "Person masks and keypoints per frame (learned, mattes, motion)."),
     "parallax": ("mcfx.cli.parallax:parallax_command", "Depth from motion parallax (D_pp) and confidence per frame."),
+    "dataset": ("mcfx.cli.dataset:dataset_command", "Write a training/evaluation clip: workspace inputs + cleaned target depth."),
+    "train": ("mcfx.cli.train:train_command", "Train or fine-tune the paper's network (losses, augmentation, resumable)."),
+    "eval": ("mcfx.cli.eval:eval_command", "The paper's metrics (si-full ... Rel) over a dataset or TUM hdf5 files."),
     "weights": ("mcfx.cli.weights:weights_command", "Install / list checkpoints of the paper's network (verified, user cache)."),
 }
 

@@ -35,21 +35,29 @@ from mcfx.progress import Progress
 KEYPOINT_FACTOR = 18.0
 
 
-def input_log_depth(parallax_depth: np.ndarray, human_mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(log D - median_valid log D) * valid, and valid, both (H, W); spec 2.4 (m = 0 with no valid pixel)."""
+def input_log_depth(parallax_depth: np.ndarray, human_mask: np.ndarray,
+                    percentile: float = 50.0) -> tuple[np.ndarray, np.ndarray]:
+    """(log D - m) * valid, and valid, both (H, W); m = median of log D over valid pixels (spec 2.4; m = 0 with
+    no valid pixel). Training draws another percentile for m (40..59, spec 2.4 step 6)."""
     valid = (parallax_depth > 1e-8) & ~human_mask.astype(bool)
     log_d = np.log(np.where(valid, parallax_depth, 1.0).astype(np.float64))
-    median = float(np.median(log_d[valid])) if valid.any() else 0.0
-    return ((log_d - median) * valid).astype(np.float32), valid
+    if not valid.any():
+        m = 0.0
+    elif percentile == 50.0:
+        m = float(np.median(log_d[valid]))
+    else:
+        m = float(np.percentile(log_d[valid], percentile))
+    return ((log_d - m) * valid).astype(np.float32), valid
 
 
-def encode_frame(frame: FrameInputs, num_input: int) -> np.ndarray:
-    """Network input (num_input, H, W) float32 for one frame, channel order as in the official code."""
+def encode_frame(frame: FrameInputs, num_input: int, percentile: float = 50.0) -> np.ndarray:
+    """Network input (num_input, H, W) float32 for one frame, channel order as in the official code
+    (``percentile``: the log-depth reference of the depth channel, see input_log_depth)."""
     rgb = np.moveaxis(frame.image.astype(np.float32) / 255.0, -1, 0)
     if num_input == 3:
         return np.ascontiguousarray(rgb)
     human = frame.human_mask.astype(bool)
-    log_d, valid = input_log_depth(frame.parallax_depth, human)
+    log_d, valid = input_log_depth(frame.parallax_depth, human, percentile)
     confidence = (np.clip(frame.confidence, 0.0, 1.0) * valid).astype(np.float32)
     channels = [rgb, human.astype(np.float32)[None]]
     if num_input == 7:
