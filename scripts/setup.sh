@@ -21,7 +21,7 @@ stamp=.venv/.mcfx-installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ scripts/setup.sh -nt "$stamp" ]; then
   pip install -q --upgrade pip
   # torch is pinned in pyproject (torch==2.13.0: the CPU build; an unpinned torch pulls a CUDA build).
-  pip install -q -e '.[test]'
+  pip install -q -e '.[test,tum]'  # tum: h5py, to read the authors' TUM hdf5 files (optional at run time)
   # People detector (optional, offline weights inside the wheel). It declares numpy<2 but works with
   # numpy 2, so it is installed without its declared dependencies, plus the ones it really needs.
   pip install -q --no-deps mediapipe==0.10.21 || echo "note: mediapipe not installed; people masks will come from mattes/motion only" >&2

@@ -8,7 +8,7 @@
   (img_1, gt_depth, human_mask, pp_depth, lr_error, angle_prior, flow, T_1_G, T_2_G, intrinsic,
   keypoints_img). Needs the optional ``h5py`` (``pip install 'mcfx[tum]'``).
 * COLMAP dense depth maps (``patch_match_stereo`` ``*.bin``): text header ``width&height&channels&`` then
-  float32 little-endian values in column-major order.
+  float32 little-endian values of a (width, height) array in column-major order (x runs fastest).
 """
 
 from __future__ import annotations

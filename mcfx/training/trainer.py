@@ -69,6 +69,7 @@ class TrainOptions:
     loss: LossWeights = field(default_factory=LossWeights)
     val_max_frames: int | None = None  # validate on at most this many frames per clip (spread evenly)
     precise_bn_batches: int = 4  # before validating/saving: BN statistics re-measured on this many batches
+    zero_init_head: bool = True  # from scratch: the depth head starts at 0 (a flat prediction), see initial_model
 
     def __post_init__(self) -> None:
         if self.channels not in SUPPORTED_INPUT_CHANNELS:
@@ -174,7 +175,10 @@ def choose_device(name: str) -> torch.device:
 
 
 def initial_model(options: TrainOptions) -> HourglassModel:
-    """HourglassModel(channels) with PyTorch's default init (seeded), or loaded from ``options.weights``. A
+    """HourglassModel(channels) with PyTorch's default init (seeded; with ``zero_init_head`` the depth head's
+    weights and bias start at 0, so training starts from a flat prediction instead of the random net's noisy
+    log depth, which is far worse than flat: on the synthetic clips si-full 0.35 flat vs up to 0.95 noisy after
+    the first steps), or loaded from ``options.weights``. A
     checkpoint with another channel count gives everything but the input conv, which is re-initialised
     N(0, 0.02) with zero bias (as the official HourglassVariant does for a new input layer)."""
     from mcfx.engines.checkpoints import load_checkpoint
@@ -182,6 +186,9 @@ def initial_model(options: TrainOptions) -> HourglassModel:
     torch.manual_seed(options.seed)
     model = HourglassModel(options.channels)
     if options.weights is None:
+        if options.zero_init_head:
+            torch.nn.init.zeros_(model.pred_layer.weight)
+            torch.nn.init.zeros_(model.pred_layer.bias)
         return model
     ckpt = load_checkpoint(options.weights)
     state = dict(ckpt.state_dict)
@@ -311,9 +318,11 @@ def train(train_data: str | Path, run_dir: str | Path, options: TrainOptions = T
         history.append(record)
         _append_log(run_dir, record)
 
+    full = replace(options, crop=None)
     steps = math.ceil(len(frames) / options.batch_size)
     if options.steps_per_epoch:
         steps = min(steps, options.steps_per_epoch) if len(frames) >= options.batch_size else options.steps_per_epoch
+    done = start_epoch
     for epoch in range(start_epoch + 1, options.epochs + 1):
         started = time.perf_counter()
         rng = np.random.default_rng([options.seed, epoch])
@@ -343,7 +352,9 @@ def train(train_data: str | Path, run_dir: str | Path, options: TrainOptions = T
                 tick.advance()
         scheduler.step()
         if options.precise_bn_batches:
-            calib = [_batch([frames[int(i)] for i in rng.permutation(len(frames))[:options.batch_size]], options, rng,
+            # whole frames (the size the network is validated and used at), not crops: the statistics of the
+            # coarse levels depend on the input size
+            calib = [_batch([frames[int(i)] for i in rng.permutation(len(frames))[:options.batch_size]], full, None,
                             device)[0] for _ in range(options.precise_bn_batches)]
             with torch.autocast("cuda", dtype=torch.bfloat16, enabled=cuda):
                 recalibrate_batch_norm(model, calib)
@@ -361,10 +372,11 @@ def train(train_data: str | Path, run_dir: str | Path, options: TrainOptions = T
                                  "scheduler": scheduler.state_dict()})
         history.append(record)
         _append_log(run_dir, record)
+        done = epoch
         if val_clips:
             progress.message(f"epoch {epoch}: loss {record['train']['loss']:.4f}, "
                              f"val si-full {record['val']['si_full']:.4f}")
-    return TrainSummary(run_dir=str(run_dir), epochs_done=max(start_epoch, options.epochs) if history else 0,
+    return TrainSummary(run_dir=str(run_dir), epochs_done=done,
                         history=history, latest=str(run_dir / LATEST),
                         best=str(run_dir / BEST) if (run_dir / BEST).exists() else None, device=str(device))
 
