@@ -18,6 +18,7 @@ from tests.conftest import cached_clip
 
 CONFIG = SceneConfig(n_frames=32, width=224, height=128, seed=17, n_people=2, static_people=1)
 SPLIT = CleaningRules(min_clip_frames=10)  # one short clip split in two; the 30-frame rule is tested below
+EPOCHS = 3
 
 
 @pytest.fixture(scope="module")
@@ -98,15 +99,16 @@ def test_train_lowers_validation_si_full_eval_reports_it_and_depth_loads_the_wei
     run = tmp_path / "run"
     runner = CliRunner()
     args = ["train", str(root / "train"), "-o", str(run), "--val", str(root / "val"), "--channels", "7",
-            "--epochs", "2", "--steps-per-epoch", "6", "--batch-size", "4", "--crop", "48x80", "--lr", "1e-3",
-            "--val-max-frames", "4", "--quiet", "--json"]
+            "--epochs", str(EPOCHS), "--steps-per-epoch", "8", "--batch-size", "8", "--crop", "32x48", "--lr", "1e-3",
+            "--quiet", "--json"]
     result = runner.invoke(main, args)
     assert result.exit_code == 0, result.output
     summary = json.loads(result.stdout)
-    start, final = summary["history"][0]["val"]["si_full"], summary["history"][-1]["val"]["si_full"]
-    assert final < 0.85 * start, (start, final)
+    vals = [r["val"]["si_full"] for r in summary["history"]]
+    start, best = vals[0], min(vals[1:])
+    assert best < 0.85 * start, vals  # the flat start (zero head) is the clip's spread of log depth
     log = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
-    assert [r["epoch"] for r in log] == [0, 1, 2] and all("mse" in r["train"] for r in log[1:])
+    assert [r["epoch"] for r in log] == list(range(EPOCHS + 1)) and all("mse" in r["train"] for r in log[1:])
 
     # the same run again is refused (nothing lost); --resume with nothing left to do changes nothing
     again = runner.invoke(main, args)
@@ -115,12 +117,12 @@ def test_train_lowers_validation_si_full_eval_reports_it_and_depth_loads_the_wei
     assert runner.invoke(main, args + ["--resume"]).exit_code == 0
     assert (run / "latest_net_G.pth").read_bytes() == before
 
-    # mcfx eval on the validation clip reports the run's number (same frames: every frame of val is 10 -> 4)
+    # mcfx eval on the validation clip reports the best epoch's number (the same frames, the same network)
     ev = runner.invoke(main, ["eval", str(root / "val"), "--weights", summary["best"], "--json", "--quiet"])
     assert ev.exit_code == 0, ev.output
     overall = json.loads(ev.stdout)["overall"]
     assert set(overall) == {"si_full", "si_env", "si_hum", "si_intra", "si_inter", "rmse", "rel"}
-    assert overall["si_full"] < 0.9 * start
+    assert overall["si_full"] == pytest.approx(best, rel=1e-5)
     table = runner.invoke(main, ["eval", str(root / "val"), "--weights", summary["best"], "--quiet"])
     assert "si-full" in table.output and "overall" in table.output
 

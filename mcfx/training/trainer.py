@@ -68,7 +68,7 @@ class TrainOptions:
     device: str = "auto"  # "auto": cuda when available, else cpu
     loss: LossWeights = field(default_factory=LossWeights)
     val_max_frames: int | None = None  # validate on at most this many frames per clip (spread evenly)
-    precise_bn_batches: int = 4  # before validating/saving: BN statistics re-measured on this many batches
+    precise_bn_frames: int = 8  # before validating/saving: BN statistics re-measured on this many whole frames
     zero_init_head: bool = True  # from scratch: the depth head starts at 0 (a flat prediction), see initial_model
 
     def __post_init__(self) -> None:
@@ -351,11 +351,11 @@ def train(train_data: str | Path, run_dir: str | Path, options: TrainOptions = T
                 tick.note(f"loss {terms['loss']:.4f}")
                 tick.advance()
         scheduler.step()
-        if options.precise_bn_batches:
+        if options.precise_bn_frames:
             # whole frames (the size the network is validated and used at), not crops: the statistics of the
             # coarse levels depend on the input size
-            calib = [_batch([frames[int(i)] for i in rng.permutation(len(frames))[:options.batch_size]], full, None,
-                            device)[0] for _ in range(options.precise_bn_batches)]
+            pick = [frames[int(i)] for i in rng.permutation(len(frames))[:options.precise_bn_frames]]
+            calib = [_batch(pick[k:k + 4], full, None, device)[0] for k in range(0, len(pick), 4)]
             with torch.autocast("cuda", dtype=torch.bfloat16, enabled=cuda):
                 recalibrate_batch_norm(model, calib)
         record = {"epoch": epoch, "lr": lr, "train": {k: v / steps for k, v in sums.items()}}
