@@ -2,7 +2,7 @@
 beat the weight-free geometric engine on held-out clips, for the scene and for people?
 
     python benchmarks/bench_training.py [--train-clips 3] [--val-clips 2] [--frames 32] [--size 224x128]
-                                        [--minutes 4] [--crop 64x112] [--keep DIR]
+                                        [--minutes 4] [--crop 32x48] [--keep DIR]
 
 Clips: generated hand-held rooms (mcfx.synth, seeds 1700+i), 2 walking people and 1 frozen one, lenses of
 50-75 degrees, 1.2-1.5 m of camera travel (a clip whose camera solve is refused is skipped). Each goes through the real `mcfx depth` pipeline (camera solve,
@@ -52,7 +52,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=32)
     ap.add_argument("--size", default="224x128")
     ap.add_argument("--minutes", type=float, default=4.0)
-    ap.add_argument("--crop", default="64x112")
+    ap.add_argument("--crop", default="32x48")
     ap.add_argument("--steps-per-epoch", type=int, default=8)
     ap.add_argument("--keep", default=None)
     args = ap.parse_args()
@@ -86,7 +86,7 @@ def main() -> None:
         print("| " + " | ".join(str(v) for v in row) + " |")
 
     run = root / "run"
-    options = TrainOptions(channels=7, epochs=1, batch_size=4, crop=(ch, cw), steps_per_epoch=args.steps_per_epoch,
+    options = TrainOptions(channels=7, epochs=1, batch_size=8, crop=(ch, cw), steps_per_epoch=args.steps_per_epoch,
                            lr=1e-3, val_max_frames=6)
     t1 = time.perf_counter()
     summary = train(root / "train", run, options, root / "val", overwrite=True)
@@ -95,7 +95,7 @@ def main() -> None:
         epoch += 1
         summary = train(root / "train", run, replace(options, epochs=epoch), root / "val", resume=True)
     t_train = time.perf_counter() - t1
-    print(f"\ntraining: {epoch} epochs x {args.steps_per_epoch} steps of 4 crops {ch}x{cw} in {t_train:.0f} s")
+    print(f"\ntraining: {epoch} epochs x {args.steps_per_epoch} steps of 8 crops {ch}x{cw} in {t_train:.0f} s")
     print("| epoch | train loss | val si-full (6 frames/clip) | val si-hum |\n|---|---|---|---|")
     for r in summary.history:
         print(f"| {r['epoch']} | {r.get('train', {}).get('loss', float('nan')):.4f} | {r['val']['si_full']:.4f} | "
