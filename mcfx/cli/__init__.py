@@ -27,6 +27,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "parallax": ("mcfx.cli.parallax:parallax_command", "Depth from motion parallax (D_pp) and confidence per frame."),
     "export": ("mcfx.cli.handoff:export_command", "Hand the camera solve to USD, glTF, Nuke .chan, COLMAP, nerfstudio."),
     "report": ("mcfx.cli.report:report_command", "One self-contained HTML page to check a run at a glance."),
+    "dataset": ("mcfx.cli.dataset:dataset_command", "Write a training/evaluation clip: workspace inputs + cleaned target depth."),
+    "train": ("mcfx.cli.train:train_command", "Train or fine-tune the paper's network (losses, augmentation, resumable)."),
+    "eval": ("mcfx.cli.eval:eval_command", "The paper's metrics (si-full ... Rel) over a dataset or TUM hdf5 files."),
     "weights": ("mcfx.cli.weights:weights_command", "Install / list checkpoints of the paper's network (verified, user cache)."),
     "batch": ("mcfx.cli.batch:batch_command", "Run a chain of commands over many clips (folders, globs, lists); resumable."),
 }
