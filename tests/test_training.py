@@ -144,3 +144,29 @@ def test_train_refuses_bad_options_with_one_line(data, tmp_path):
     assert result.exit_code != 0 and "multiple of 16" in result.output
     result = CliRunner().invoke(main, ["eval", str(tmp_path)])
     assert result.exit_code != 0 and "no dataset clips" in result.output
+
+
+def test_multiview_target_without_cuda_matches_the_true_depth_of_the_static_scene(data, tmp_path):
+    from mcfx.training.dataset import multiview_targets
+
+    root, clip, ws, _ = data
+    def scored(depths):  # static-scene coverage and |log error| (median, p90) after one scale for the clip
+        static = [(clip.person_ids[i] == 0) & (depths[i] > 0) for i in range(len(depths))]
+        ratio = np.concatenate([np.log(depths[i][m] / clip.depth[i][m]) for i, m in enumerate(static)])
+        err = np.abs(ratio - np.median(ratio))
+        return np.mean([m.sum() / (clip.person_ids[i] == 0).sum() for i, m in enumerate(static)]), \
+            np.median(err), np.percentile(err, 90)
+
+    workspace = Workspace.existing(ws)
+    pp = scored([workspace.load_parallax(i)["depth"] for i in range(workspace.n_frames)])
+    mv = scored(multiview_targets(ws, n_sources=6))
+    # measured at 224x128: the 3-source D_pp covers 0.69 at 2.7 % / 10.4 %, six sources 0.76 at 2.7 % / 10.8 %
+    assert mv[0] > pp[0] + 0.04 and mv[1] < 0.04 and mv[1] < 1.1 * pp[1] and mv[2] < 1.2 * pp[2], (mv, pp)
+    out = tmp_path / "mv" / "clip"
+    result = CliRunner().invoke(main, ["dataset", str(ws), "--target", "mvs:6", "-o", str(out), "--json", "--quiet",
+                                       "--min-clip-frames", "10"])
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.stdout)["kept"]
+    assert json.loads((out / "clip.json").read_text())["target"]["source"] == "mcfx-multiview-6"
+    bad = CliRunner().invoke(main, ["dataset", str(ws), "--target", "mvs:many", "-o", str(tmp_path / "x")])
+    assert bad.exit_code != 0 and "whole number" in bad.output

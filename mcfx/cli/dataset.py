@@ -9,8 +9,10 @@ from mcfx.cli.common import emit, make_progress
 
 @click.command("dataset")
 @click.argument("workspace", type=click.Path(exists=True, file_okay=False))
-@click.option("--target", "target_dir", type=click.Path(exists=True, file_okay=False), required=True,
-              help="Target depth per frame: a folder of .npy maps (sensor, rendered, ...) or COLMAP dense .bin maps.")
+@click.option("--target", "target_dir", required=True, metavar="DIR|mvs[:N]",
+              help="Target depth per frame: a folder of .npy maps (sensor, rendered, ...) or COLMAP dense .bin maps; "
+                   "or mvs[:N] (no CUDA needed): mcfx's parallax fused over N source frames (default 8), for "
+                   "frozen-people clips.")
 @click.option("-o", "--out", required=True, type=click.Path(), help="The clip folder to write (inside a dataset folder).")
 @click.option("--source", "target_source", default="colmap", show_default=True,
               help="What the target is (recorded in clip.json), e.g. colmap, sensor, rendered.")
@@ -31,14 +33,25 @@ def dataset_command(workspace, target_dir, out, target_source, align_scale, min_
     from dataclasses import asdict
 
     from mcfx.training.cleaning import CleaningRules
-    from mcfx.training.dataset import read_depth_folder, write_clip
+    from mcfx.errors import McfxError
+    from mcfx.training.dataset import multiview_targets, read_depth_folder, write_clip
     from mcfx.workspace import Workspace
 
     ws = Workspace.existing(workspace)
-    targets = read_depth_folder(target_dir, ws.n_frames)
+    progress = make_progress(quiet, as_json)
+    if target_dir == "mvs" or target_dir.startswith("mvs:"):
+        count = target_dir.partition(":")[2] or "8"
+        if not count.isdigit():
+            raise McfxError(f"--target {target_dir}: the number of source frames must be a whole number",
+                            "e.g. --target mvs:8")
+        targets = multiview_targets(ws.path, n_sources=int(count), progress=progress)
+        if target_source == "colmap":  # the default names COLMAP's maps; say what this target is
+            target_source = f"mcfx-multiview-{count}"
+    else:
+        targets = read_depth_folder(target_dir, ws.n_frames)
     report = write_clip(ws.path, out, targets, target_source=target_source, align_scale=align_scale,
                         rules=CleaningRules(min_clip_frames=min_clip_frames), overwrite=overwrite,
-                        progress=make_progress(quiet, as_json))
+                        progress=progress)
     lines = [f"{report.name}: {report.frames_kept} of {report.frames_in} frames kept, "
              f"{report.rejected_pixel_fraction:.1%} of target pixels removed by cleaning"]
     lines += [f"  frame {i} dropped: {why}" for i, why in report.dropped_frames.items()]

@@ -202,6 +202,39 @@ def read_depth_folder(folder: str | os.PathLike, n_frames: int) -> list[np.ndarr
     return out
 
 
+def multiview_targets(workspace: str | os.PathLike, n_sources: int = 8, max_interval: int = 20,
+                      progress: Progress | None = None, threads: int | None = None) -> list[np.ndarray]:
+    """Target depth without CUDA for a frozen ("mannequin") clip: mcfx's depth from parallax fused over
+    `n_sources` source frames up to `max_interval` frames away (the depth stage uses 3 within 10), people
+    left in (they stand still in such clips), 0 where no confident depth. On a frozen scene this is a
+    multi-view stereo: each pixel the confidence-weighted median of up to n_sources triangulations.
+
+    Cleaning it against the workspace's own D_pp (Eq. 1) is a real check, not a circular one: the 3-source
+    D_pp comes from other, narrower pairs. (H, W) float32 per frame, in the camera solve's units."""
+    from mcfx.cameras import load_solve
+    from mcfx.pairs import select_pairs
+    from mcfx.parallax import clip_parallax
+    from mcfx.parallel import resolve_threads
+    from mcfx.workspace import Workspace
+
+    if n_sources < 2:
+        raise McfxError(f"a multi-view target needs at least 2 source frames, got {n_sources}", "use --target mvs:8")
+    ws = Workspace.existing(workspace)
+    if not (ws.path / "cameras.json").exists():
+        raise McfxError(f"{ws.path} has no camera solve", "run `mcfx depth CLIP` on it first")
+    solve = load_solve(ws.path)
+    sources_of: dict[int, list[int]] = {}
+    for pair in select_pairs(solve, max_interval=max_interval, n_candidates=n_sources):  # best first per frame
+        sources_of.setdefault(pair.ref, []).append(pair.src)
+    cameras = [c if ok else None for c, ok in zip(solve.cameras, solve.registered)]
+    w, h = ws.working_size
+    out = [np.zeros((h, w), np.float32) for _ in range(ws.n_frames)]
+    for i, result in clip_parallax(ws.frames(), cameras, sources_of, None, progress=progress,
+                                   threads=resolve_threads(threads)):
+        out[i] = result.depth.astype(np.float32)
+    return out
+
+
 def _resize_depth(depth: np.ndarray, w: int, h: int) -> np.ndarray:
     if depth.shape == (h, w):
         return depth.astype(np.float32)
