@@ -87,12 +87,12 @@ def evaluate(name, frames, gts, maps, rows, fps=24.0):
     out = {k: results[k].masks() for k in results}
     for label, parts in combos.items():
         t0 = time.perf_counter()
-        out[label] = combine(parts, frames, CombineParams(dilate_px=0)).masks
+        out[label] = np.asarray(combine(parts, frames, CombineParams(dilate_px=0)).masks)
         ms[label] = sum(ms[p.name] for p in parts) + 1000 * (time.perf_counter() - t0) / n
     if "learned" in results:
         t0 = time.perf_counter()
         final = combine(combos["learned+motion (default)"], frames, CombineParams())
-        out["default, dilated 2 px"] = final.masks
+        out["default, dilated 2 px"] = np.asarray(final.masks)
         ms["default, dilated 2 px"] = ms["learned+motion (default)"]
         results["final"] = final
     for label, masks in out.items():

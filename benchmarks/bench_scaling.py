@@ -7,7 +7,8 @@ The footage is one kind: a generated 120-frame hand-held clip (two walkers, one 
 60 frames; the long clip plays it forwards, backwards, forwards, ... (a person filming while walking up and
 down the room) until it has `--long` frames, without repeating a frame at the turns. Each clip runs as its own
 `mcfx depth` process, from scratch, one after the other in the same run; the table gives wall time, time per
-frame, peak resident memory (the process's maxrss) and the long/short ratios, plus the stage timings.
+frame, peak resident memory (the process's maxrss) and the long/short ratios, plus each stage's time and
+peak resident memory (`mcfx depth --json`'s `peak_rss_mb`: the high-water mark reset at the stage's start).
 """
 
 from __future__ import annotations
@@ -50,7 +51,9 @@ def run_depth(video: Path, workspace: Path, threads: int | None) -> dict:
         raise SystemExit(f"mcfx depth failed on {video}: {err.decode()[-2000:]}")
     summary = json.loads(out)
     summary["wall_s"] = wall
-    summary["peak_rss_mb"] = usage.ru_maxrss / 1024  # Linux: kilobytes
+    # the pipeline resets the kernel's high-water mark at each stage, so wait4's maxrss is the last stage's:
+    # the process's own account of its peak over the run is the "total"
+    summary["process_peak_mb"] = max(summary["peak_rss_mb"]["total"], usage.ru_maxrss / 1024)  # Linux: KiB
     return summary
 
 
@@ -75,20 +78,23 @@ def main() -> None:
                 writer.write(clip.frames[i])
         summary = run_depth(video, root / f"clip{n}.mcfx", args.threads)
         rows.append((n, summary))
-        print(f"{n} frames: {summary['wall_s']:.1f} s, peak RSS {summary['peak_rss_mb']:.0f} MB", file=sys.stderr)
+        print(f"{n} frames: {summary['wall_s']:.1f} s, peak RSS {summary['process_peak_mb']:.0f} MB", file=sys.stderr)
     (n0, s0), (n1, s1) = rows
     print(f"### `mcfx depth` on {n0} and {n1} frames of one generated clip (seed {args.seed}, 512x288)\n")
     print("| frames | wall s | s/frame | peak RSS MB | registered | parallax coverage |\n|---|---|---|---|---|---|")
     for n, s in rows:
-        print(f"| {n} | {s['wall_s']:.1f} | {s['wall_s'] / n:.2f} | {s['peak_rss_mb']:.0f} | {s['registered']}/{n} | "
+        print(f"| {n} | {s['wall_s']:.1f} | {s['wall_s'] / n:.2f} | {s['process_peak_mb']:.0f} | {s['registered']}/{n} | "
               f"{s['parallax_coverage']:.1%} |")
     print(f"\n{n1}/{n0} frames: time x{s1['wall_s'] / s0['wall_s']:.2f} (linear: x{n1 / n0:.1f}), "
-          f"peak RSS x{s1['peak_rss_mb'] / s0['peak_rss_mb']:.2f}\n")
+          f"peak RSS x{s1['process_peak_mb'] / s0['process_peak_mb']:.2f}\n")
     stages = [k for k in s1["timings_s"] if k != "total"]
-    print(f"| stage | {n0} frames s | {n1} frames s | ratio |\n|---|---|---|---|")
+    print(f"| stage | {n0} frames s | {n1} frames s | ratio | {n0} frames peak MB | {n1} frames peak MB | ratio |\n"
+          "|---|---|---|---|---|---|---|")
     for k in stages:
         a, b = s0["timings_s"].get(k, 0.0), s1["timings_s"][k]
-        print(f"| {k} | {a:.1f} | {b:.1f} | {b / a if a > 0.05 else float('nan'):.1f} |")
+        m0, m1 = s0.get("peak_rss_mb", {}).get(k), s1.get("peak_rss_mb", {}).get(k)
+        mem = f"{m0:.0f} | {m1:.0f} | {m1 / m0:.2f}" if m0 and m1 else "- | - | -"
+        print(f"| {k} | {a:.1f} | {b:.1f} | {b / a if a > 0.05 else float('nan'):.1f} | {mem} |")
     if args.keep is None:
         import shutil
 

@@ -40,6 +40,7 @@ from mcfx.errors import McfxError, NoParallaxError
 from mcfx.geometry import Camera, umeyama_similarity
 from mcfx.parallel import available_cores, configured_threads, map_ordered
 from mcfx.progress import Progress
+from mcfx.workspace import frame_stack
 
 log = logging.getLogger(__name__)
 
@@ -423,7 +424,7 @@ class _Scratch:
         def write(i: int) -> None:  # PNG encoding is most of this stage's own time on a long clip
             cv2.imwrite(str(self.images / _name(i)), cv2.cvtColor(frames[i], cv2.COLOR_RGB2BGR))
             if self.mask_dir is not None:
-                m = masks[i].astype(np.uint8)
+                m = np.asarray(masks[i]).astype(np.uint8)  # bool or 0/255
                 person = cv2.dilate(m, kernel) if r > 0 else m
                 cv2.imwrite(str(self.mask_dir / (_name(i) + ".png")), np.where(person > 0, 0, 255).astype(np.uint8))
 
@@ -639,7 +640,7 @@ def verified_matches(frames: np.ndarray, masks: np.ndarray | None, pairs: list[t
     root = Path(tempfile.mkdtemp(prefix="mcfx_colmap_"))
     try:
         _quiet_colmap()
-        scratch = _Scratch(np.asarray(frames), None if masks is None else np.asarray(masks, bool), options, root)
+        scratch = _Scratch(frame_stack(frames), masks, options, root)
         feat = (0, scratch.mask_dir is not None)
         scratch.match(feat, pairs)
         out = {}
@@ -1039,22 +1040,23 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
     """
     options = options or SolveOptions()
     progress = progress or Progress(quiet=True)
-    frames = np.asarray(frames)
+    frames = frame_stack(frames)
     if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8:
         raise ValueError(f"frames must be (N, H, W, 3) uint8, got {frames.shape} {frames.dtype}")
     n, h, w = frames.shape[:3]
     if n < 8:
         raise McfxError(f"the clip has only {n} frames; the camera solve needs at least 8",
                         "use a longer clip (a few seconds of video)")
-    if masks is not None and np.asarray(masks).shape != (n, h, w):
-        raise ValueError(f"masks must be (N, H, W) = {(n, h, w)}, got {np.asarray(masks).shape}")
+    if masks is not None and (len(masks) != n or np.asarray(masks[0]).shape != (h, w)):
+        raise ValueError(f"masks must be N = {n} masks of (H, W) = {(h, w)}, got {len(masks)} of "
+                         f"{np.asarray(masks[0]).shape}")
     if options.focal_px is not None and not options.focal_px > 0:
         raise McfxError(f"the focal length must be positive, got {options.focal_px}", "pass --focal PX or --fov DEG")
     t0 = time.perf_counter()
     root = Path(tempfile.mkdtemp(prefix="mcfx_colmap_"))
     try:
         _quiet_colmap()
-        scratch = _Scratch(frames, None if masks is None else np.asarray(masks, bool), options, root)
+        scratch = _Scratch(frames, masks, options, root)
         attempts = _attempts_for(options)
         oc0 = (attempts[0].first_octave, attempts[0].use_masks and scratch.mask_dir is not None)
         with progress.stage("cameras: parallax check", total=1) as tick:

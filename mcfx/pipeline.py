@@ -20,6 +20,7 @@ from typing import Sequence
 import numpy as np
 
 from mcfx.errors import McfxError, NoParallaxError
+from mcfx.memory import process_peak_mb
 from mcfx.geometry import Camera
 from mcfx.parallel import resolve_threads
 from mcfx.progress import Progress
@@ -80,6 +81,8 @@ class DepthSummary:
     parallax_coverage: float | None = None
     temporal_consistency: float | None = None
     timings_s: dict[str, float] = field(default_factory=dict)
+    # per pipeline stage, the process's peak resident MB while it ran; "total": the process's peak so far
+    peak_rss_mb: dict[str, float] = field(default_factory=dict)
     exports: dict[str, str] = field(default_factory=dict)
 
     def as_dict(self) -> dict:
@@ -89,7 +92,7 @@ class DepthSummary:
 # ------------------------------------------------------------------------------------------ stages
 
 
-def stage_cameras(ws: Workspace, frames: np.ndarray, masks: np.ndarray | None, options: DepthOptions,
+def stage_cameras(ws: Workspace, frames, masks: Sequence[np.ndarray] | None, options: DepthOptions,
                   progress: Progress):
     """Camera solve -> cameras.json + sparse.npz. Returns the CameraSolve (or raises NoParallaxError)."""
     from mcfx import cameras
@@ -137,7 +140,7 @@ def stage_still_cameras(ws: Workspace, frames: np.ndarray, options: DepthOptions
     stage.begin(force=options.force)
     masks = np.stack([ws.load_people_mask(i) for i in range(ws.n_frames)])
     with progress.stage("cameras: rotation solve", total=1) as tick:
-        solve = rotation_solve.solve_still_camera(np.asarray(frames), masks if masks.any() else None, focal=focal)
+        solve = rotation_solve.solve_still_camera(frames, masks if masks.any() else None, focal=focal)
         tick.advance()
     atomic_write_json(ws.path / "cameras.json", solve.to_json(ws.fps))
     stage.finish({"verdict": solve.verdict, "focal_px": solve.focal, "focal_source": solve.focal_source,
@@ -186,8 +189,9 @@ def stage_pairs(ws: Workspace, solve, options: DepthOptions, progress: Progress)
 
 
 def stage_people(ws: Workspace, options: DepthOptions, progress: Progress, with_motion: bool,
-                 stage_name: str) -> np.ndarray | None:
-    """People masks from the sources available -> people/; (N, H, W) bool, or None when no source can run.
+                 stage_name: str) -> FrameSequence | None:
+    """People masks from the sources available -> people/; per frame an (H, W) bool mask read from there, or
+    None when no source can run.
 
     The first pass (before the camera solve, so person pixels give no SfM features) uses the learned
     detector and user mattes; the final pass adds the motion source, which reads the parallax stage's C_ep.
@@ -203,12 +207,10 @@ def stage_people(ws: Workspace, options: DepthOptions, progress: Progress, with_
             progress.message("people: no person detector installed (install mediapipe, see docs/people.md) "
                              "and no --mattes: people get no special treatment")
         return None
-    t0 = time.perf_counter()
-    run_workspace_stage(ws, mattes=options.mattes, sources=sources, force=options.force, progress=progress,
-                        stage_name=stage_name, threads=resolve_threads(options.threads), extras=with_motion)
-    progress.timings[stage_name] = time.perf_counter() - t0
-    release_freed_memory()
-    return np.stack([ws.load_people_mask(i) for i in range(ws.n_frames)])
+    with progress.timed(stage_name):
+        run_workspace_stage(ws, mattes=options.mattes, sources=sources, force=options.force, progress=progress,
+                            stage_name=stage_name, threads=resolve_threads(options.threads), extras=with_motion)
+    return FrameSequence(ws.n_frames, ws.load_people_mask)  # read per frame: a stack is 88 MB per 600 frames
 
 
 def solve_and_pair(ws: Workspace, options: DepthOptions, progress: Progress):
@@ -216,30 +218,11 @@ def solve_and_pair(ws: Workspace, options: DepthOptions, progress: Progress):
 
     Raises NoParallaxError / McfxError when the camera cannot be solved (the cameras module's verdict).
     """
-    t0 = time.perf_counter()
-    frames = ws.frames()
-    progress.timings["decode"] = time.perf_counter() - t0
+    frames = ws.frames()  # decoded once (run_depth decodes first, inside its own timing)
     masks = stage_people(ws, options, progress, with_motion=False, stage_name="people_initial")
-    t0 = time.perf_counter()
-    try:
-        solve = stage_cameras(ws, np.asarray(frames), masks, options, progress)
-    finally:
-        progress.timings["cameras"] = time.perf_counter() - t0
-        release_freed_memory()
+    with progress.timed("cameras"):
+        solve = stage_cameras(ws, frames, masks, options, progress)
     return solve, stage_pairs(ws, solve, options, progress)
-
-
-def release_freed_memory() -> None:
-    """Hand memory that a finished stage freed back to the OS (glibc keeps freed heap pages, so the next
-    stage's peak would stack on the last one's); no-op where the C library has no malloc_trim."""
-    import ctypes
-    import gc
-
-    gc.collect()
-    try:
-        ctypes.CDLL("libc.so.6").malloc_trim(0)
-    except (OSError, AttributeError):
-        pass
 
 
 def with_fallback_hint(err: NoParallaxError) -> NoParallaxError:
@@ -279,7 +262,7 @@ def parallax_inputs(pp: dict[str, np.ndarray], human: np.ndarray, grow_px: int):
     return depth_pp, conf, pp.get("epipolar_confidence"), human_pp
 
 
-def stage_depth(ws: Workspace, frames: np.ndarray, cameras_: Sequence[Camera], people_masks: np.ndarray,
+def stage_depth(ws: Workspace, frames, cameras_: Sequence[Camera], people_masks: Sequence[np.ndarray],
                 keypoint_maps: Sequence[np.ndarray], sparse_points_of, engine, engine_params: dict, options: DepthOptions,
                 progress: Progress, batch: int = 4, prepare_frames: int = 24, temporal_window: int = 4,
                 temporal_tolerance: float = 0.1, threads: int = 1) -> None:
@@ -520,7 +503,8 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
     threads = resolve_threads(options.threads)
     ws = Workspace.open(clip, out, fps=options.fps, long_side=options.long_side, max_frames=options.max_frames)
     with ws.lock():
-        frames = ws.frames()
+        with progress.timed("decode"):
+            frames = ws.frames()
         verdict = "solved"
         camera_warnings: list[str] = []
         have_parallax = True
@@ -548,11 +532,9 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
         # else D_pp; stage_depth). A floor from all SfM points at once (weight_free.floor_from_points) was
         # tried and made people's depth worse on the small synthetic clip (median error 22% -> 37%).
         if have_parallax:
-            t0 = time.perf_counter()
-            parallax.run_workspace_stage(ws, n_sources=options.n_sources, force=options.force, progress=progress,
-                                         mask_stage="people_initial", threads=threads)
-            progress.timings["parallax"] = time.perf_counter() - t0
-            release_freed_memory()
+            with progress.timed("parallax"):
+                parallax.run_workspace_stage(ws, n_sources=options.n_sources, force=options.force,
+                                             progress=progress, mask_stage="people_initial", threads=threads)
             cams = solve.cameras
             sparse_of = lambda i: solve.points3d[solve.observed(i)]  # noqa: E731
         else:
@@ -561,16 +543,14 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
         # a pan or a tripod shot has no C_ep: the motion source then follows the flow's dominant motion
         people = stage_people(ws, options, progress, with_motion=True, stage_name="people")
         if people is None:
-            w, h = ws.working_size
-            people = np.zeros((ws.n_frames, h, w), bool)
+            people = FrameSequence(ws.n_frames, ws.load_people_mask)  # all False: nobody was looked for
         keypoints = load_keypoint_maps(ws)
         if not have_parallax:
-            engine, engine_params = still_engine(ws, options, people, cams)
-        t0 = time.perf_counter()
+            engine, engine_params = still_engine(ws, options, np.stack(list(people)), cams)
         # without translation the static scene's depth is not measured: nothing to fuse over time
-        stage_depth(ws, frames, cams, people, keypoints, sparse_of, engine, engine_params, options, progress,
-                    temporal_window=options.temporal_window if have_parallax else 0, threads=threads)
-        progress.timings["depth"] = time.perf_counter() - t0
+        with progress.timed("depth"):
+            stage_depth(ws, frames, cams, people, keypoints, sparse_of, engine, engine_params, options, progress,
+                        temporal_window=options.temporal_window if have_parallax else 0, threads=threads)
         engine_name = engine_params["engine"] + (f"-inc{engine_params['channels']}"
                                                  if engine_params["engine"] == "mannequin" else "")
         if engine_name == "layered":
@@ -589,6 +569,7 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
             temporal_consistency=consistency,
             timings_s={k: round(v, 2) for k, v in progress.timings.items()} | {
                 "total": round(time.perf_counter() - started, 2)},
+            peak_rss_mb=dict(progress.peak_rss_mb) | {"total": round(process_peak_mb() or 0.0, 1)},
             exports=written)
         ws.manifest["summary"] = summary.as_dict()
         ws.save_manifest()

@@ -40,11 +40,13 @@ class StageTicker:
 
 @dataclass
 class Progress:
-    """Reports stage progress on stderr unless quiet; also remembers each stage's wall time."""
+    """Reports stage progress on stderr unless quiet; also remembers each stage's wall time (and, for the
+    pipeline's stages, `timed`, their peak resident memory)."""
 
     quiet: bool = False
     stream: object = field(default=None)
     timings: dict[str, float] = field(default_factory=dict)
+    peak_rss_mb: dict[str, float] = field(default_factory=dict)
     # called as listener(event, name, done, total) with event "stage" | "advance" | "end" | "message"
     listener: Callable[[str, str, int, int], None] | None = None
 
@@ -75,6 +77,26 @@ class Progress:
                 bar.close()
             if self.listener is not None:
                 self.listener("end", name, ticker.done, total)
+
+    @contextmanager
+    def timed(self, name: str) -> Iterator[None]:
+        """One pipeline stage: its wall time goes to `timings[name]` and the process's peak resident memory
+        while it ran to `peak_rss_mb[name]`; afterwards the heap it freed is handed back to the OS, so the
+        next stage's peak does not stack on this one's."""
+        import time
+
+        from mcfx.memory import peak_mb, release_freed_memory, reset_peak
+
+        fresh = reset_peak()
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings[name] = time.perf_counter() - start  # over any inner `stage` of the same name
+            peak = peak_mb()
+            if fresh and peak is not None:
+                self.peak_rss_mb[name] = round(peak, 1)
+            release_freed_memory()
 
     def message(self, text: str) -> None:
         """A one-line status message (stage skipped from cache, verdicts)."""

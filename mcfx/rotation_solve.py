@@ -24,6 +24,7 @@ import numpy as np
 
 from mcfx.errors import McfxError
 from mcfx.geometry import Camera, fit_rotation_only, rotation_residuals
+from mcfx.workspace import frame_stack
 
 
 @dataclass(frozen=True)
@@ -87,7 +88,7 @@ def solve_rotation_only(frames: np.ndarray, masks: np.ndarray | None = None, foc
 
     from mcfx.cameras import verified_matches
 
-    frames = np.asarray(frames)
+    frames = frame_stack(frames)
     n, h, w = frames.shape[:3]
     pairs = rotation_pairs(n, gaps)
     matches = {k: v for k, v in verified_matches(frames, masks, pairs).items() if len(v[0]) >= 8}
@@ -153,7 +154,7 @@ def solve_still_camera(frames: np.ndarray, masks: np.ndarray | None = None, foca
     self-calibrated from the rotation (unless given) and the rotations re-measured at it."""
     from mcfx.cameras import SolveOptions
 
-    frames = np.asarray(frames)
+    frames = frame_stack(frames)
     w = frames.shape[2]
     start = focal if focal is not None else prior_focal(w, prior_fov_deg)
     solve = solve_rotation_only(frames, masks, focal=start)

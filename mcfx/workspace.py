@@ -29,7 +29,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from collections.abc import Sequence as SequenceABC
-from typing import Any, Iterator, Sequence
+from typing import Any, Iterable, Iterator, Sequence
 
 import cv2
 import numpy as np
@@ -59,16 +59,67 @@ class FrameSequence(SequenceABC):
         return self._load(int(i) % self._n)
 
 
+class FrameStore(FrameSequence):
+    """The working-resolution frames of a clip, an (N, H, W, 3) uint8 .npy read one frame at a time (pread:
+    no frame stays resident after use, as a memory map's pages would — 265 MB on a 600-frame clip).
+    Indexing gives a read-only (H, W, 3) array; `shape`, `dtype` and `ndim` describe the whole clip;
+    np.asarray(store) reads every frame into one array (for small clips and tests only)."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        with open(self.path, "rb") as f:
+            version = np.lib.format.read_magic(f)
+            read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else \
+                np.lib.format.read_array_header_2_0
+            shape, fortran, dtype = read_header(f)
+            offset = f.tell()
+        if fortran or len(shape) != 4:
+            raise McfxError(f"{self.path} is not a frame stack", "delete it; the next run decodes the clip again")
+        self.shape, self.dtype, self.ndim = tuple(shape), np.dtype(dtype), 4
+        self._frame_bytes = int(np.prod(shape[1:])) * self.dtype.itemsize
+        self._offset = offset
+        self._fd = os.open(self.path, os.O_RDONLY)
+        super().__init__(shape[0], self._read)
+
+    def _read(self, i: int) -> np.ndarray:
+        data = os.pread(self._fd, self._frame_bytes, self._offset + i * self._frame_bytes)
+        if len(data) != self._frame_bytes:
+            raise McfxError(f"{self.path} is truncated", "delete it; the next run decodes the clip again")
+        return np.frombuffer(data, self.dtype).reshape(self.shape[1:])
+
+    def __array__(self, dtype=None, copy=None):
+        out = np.stack([self[i] for i in range(len(self))])
+        return out if dtype is None else out.astype(dtype)
+
+    def __del__(self):
+        fd = getattr(self, "_fd", None)
+        if fd is not None:
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+def frame_stack(frames) -> np.ndarray | FrameStore:
+    """Frames as given where they are already an indexable stack with a shape (ndarray, FrameStore), so a
+    workspace's frames are never read whole; anything else (a list of frames) stacked into an array."""
+    if isinstance(frames, (np.ndarray, FrameStore)):
+        return frames
+    return np.asarray(frames)
+
+
 # ---------------------------------------------------------------- atomic writes
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write `data` to `path` so readers see the old file or the whole new one, never a partial file."""
+@contextmanager
+def atomic_file(path: str | os.PathLike):
+    """A binary file to write `path` through: readers see the old file or the whole new one, never a partial
+    file (a temporary file beside it, renamed over it when the block ends without an error)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
-            f.write(data)
+            yield f
         os.chmod(tmp, default_file_mode())  # mkstemp makes 0600; outputs should get the usual permissions
         os.replace(tmp, path)
     except OSError as err:
@@ -79,6 +130,36 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write `data` to `path` so readers see the old file or the whole new one, never a partial file."""
+    with atomic_file(path) as f:
+        f.write(data)
+
+
+def atomic_stream_npy(path: str | os.PathLike, rows: Iterable[np.ndarray], n_rows: int) -> int:
+    """Write an (n_rows, ...) .npy from `rows` (equal shape and dtype) as they come, atomically: a long clip's
+    frames never sit in memory together. Returns the number of rows written; fewer or more than `n_rows`
+    is an error (the header already gave the length)."""
+    count = 0
+    with atomic_file(path) as f:
+        for row in rows:
+            row = np.ascontiguousarray(row)
+            if count == 0:
+                header = {"descr": np.lib.format.dtype_to_descr(row.dtype), "fortran_order": False,
+                          "shape": (n_rows, *row.shape)}
+                np.lib.format.write_array_header_1_0(f, header)
+                shape, dtype = row.shape, row.dtype
+            elif row.shape != shape or row.dtype != dtype:
+                raise ValueError(f"row {count} of {path} is {row.shape} {row.dtype}, not {shape} {dtype}")
+            if count == n_rows:
+                raise ValueError(f"{path}: more than the {n_rows} rows announced")
+            f.write(row.tobytes())
+            count += 1
+        if count != n_rows:
+            raise ValueError(f"{path}: {count} rows written, {n_rows} announced")
+    return count
 
 
 def default_file_mode() -> int:
@@ -315,19 +396,24 @@ class Workspace:
 
     # --- readers of the public layout
 
-    def frames(self) -> np.ndarray:
-        """Working-resolution frames (N, H, W, 3) uint8, decoded once and cached in frames.npy."""
+    def frames(self) -> FrameStore:
+        """Working-resolution frames (N, H, W, 3) uint8, decoded once into frames.npy and read from there one
+        frame at a time (`FrameStore`)."""
         cache = self.path / "frames.npy"
         stage = self.stage("decode", {"working_size": list(self.working_size), "n_frames": self.n_frames})
         if stage.done and cache.exists():
-            return np.load(cache, mmap_mode="r")
+            return FrameStore(cache)
         from mcfx.video import read_frames
 
-        frames = np.stack(list(read_frames(self.source_path, self.working_size, stop=self.n_frames)))
         stage.begin()
-        atomic_save_npy(cache, frames)
-        stage.finish({"frames": len(frames)})
-        return frames
+        try:  # streamed to disk: a 600-frame clip held whole would be 265 MB, and twice that while stacked
+            n = atomic_stream_npy(cache, read_frames(self.source_path, self.working_size, stop=self.n_frames),
+                                  self.n_frames)
+        except ValueError as err:  # the probe counted the frames by decoding them all, so only a changed file
+            raise McfxError(f"{self.source_path} decodes differently than when it was opened ({err})",
+                            "check that the file is not being written to, then run again") from None
+        stage.finish({"frames": n})
+        return FrameStore(cache)
 
     def source_frames(self, start: int = 0, stop: int | None = None) -> Iterator[np.ndarray]:
         """Frames at the source resolution, streamed (effects render at this size)."""

@@ -29,7 +29,8 @@ def test_motion_source_finds_moving_people_with_true_cameras(small_synth_clip):
     assert np.count_nonzero(found & near) / np.count_nonzero(found) > 0.8
     # Tracking keeps it and does not add background.
     out = combine([result], frames, CombineParams(dilate_px=0))
-    assert np.count_nonzero(out.masks & near) / np.count_nonzero(out.masks) > 0.8
+    masks = np.asarray(out.masks)
+    assert np.count_nonzero(masks & near) / np.count_nonzero(masks) > 0.8
 
 
 def test_ground_truth_joints_render_on_people(small_synth_clip):

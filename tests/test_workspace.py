@@ -100,3 +100,34 @@ def test_one_frame_clip_is_refused(tmp_path):
     clip = _make_clip(tmp_path / "one.mp4", fps=10, seconds=0.1, audio=False)
     with pytest.raises(McfxError, match="only 1 frame"):
         Workspace.open(clip)
+
+
+def test_frames_are_streamed_to_disk_and_read_per_frame(clip):
+    """The decode writes frames.npy as it decodes and reads it back one frame at a time: the same pixels as
+    decoding the clip directly, nothing held by the store."""
+    from mcfx.video import read_frames
+    from mcfx.workspace import FrameStore
+
+    ws = Workspace.open(clip)
+    frames = ws.frames()
+    assert isinstance(frames, FrameStore) and frames.shape == (10, 144, 256, 3) and frames.dtype == np.uint8
+    direct = np.stack(list(read_frames(clip, ws.working_size)))
+    assert all(np.array_equal(frames[i], direct[i]) for i in range(10))
+    assert np.array_equal(frames[-1], direct[-1]) and not frames[0].flags.writeable
+    assert np.array_equal(np.asarray(frames), direct)
+    assert np.array_equal(np.load(ws.path / "frames.npy"), direct)  # a plain .npy for other tools
+    assert isinstance(Workspace.open(clip).frames(), FrameStore)  # cached: read back, not decoded again
+    with pytest.raises(IndexError):
+        frames[10]
+
+
+def test_streamed_npy_refuses_a_wrong_row_count_and_leaves_no_file(tmp_path):
+    from mcfx.workspace import atomic_stream_npy
+
+    rows = [np.full((2, 3), k, np.uint8) for k in range(4)]
+    assert atomic_stream_npy(tmp_path / "a.npy", iter(rows), 4) == 4
+    assert np.array_equal(np.load(tmp_path / "a.npy"), np.stack(rows))
+    for n in (3, 5):
+        with pytest.raises(ValueError, match="announced"):
+            atomic_stream_npy(tmp_path / "b.npy", iter(rows), n)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.npy"]

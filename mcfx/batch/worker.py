@@ -168,12 +168,10 @@ def run_step(argv: list[str], listener=None) -> dict | None:
 
 
 def _peak_rss_mb() -> float | None:
-    try:
-        import resource
+    from mcfx.memory import process_peak_mb  # getrusage's maxrss restarts at each pipeline stage's reset
 
-        return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)  # Linux: KiB
-    except (ImportError, OSError):  # pragma: no cover
-        return None
+    peak = process_peak_mb()
+    return None if peak is None else round(peak, 1)
 
 
 def _frames_of(job: ClipJob) -> int | None:

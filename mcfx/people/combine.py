@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from mcfx.flow import DISFlow, FlowBackend
-from mcfx.people.base import PeopleContext, PeopleResult, Person, SourceResult
+from mcfx.people.base import MaskStack, PeopleContext, PeopleResult, Person, SourceResult
 from mcfx.people.frozen import extend_frozen_people
 from mcfx.people.tracking import FlowFn, TrackingParams, assign_tracks, fill_gaps
 from mcfx.progress import Progress
@@ -59,16 +59,13 @@ class CombineParams:
     frozen: bool = True  # spread people who stand still over every frame (needs cameras and C_ep)
 
 
-def flow_cache(frames: Sequence[np.ndarray], backend: FlowBackend) -> FlowFn:
-    """flow(a, b) over `frames`, computed on first use and remembered (gap filling reuses pairs)."""
-    cache: dict[tuple[int, int], np.ndarray] = {}
+def flow_cache(frames: Sequence[np.ndarray], backend: FlowBackend, keep: int = 16) -> FlowFn:
+    """flow(a, b) over `frames`, computed on first use and the last `keep` remembered: gap filling chains
+    one-frame flows through a gap (<= max_gap + 1 of them) and may come back to them for the next person in
+    the same frames; remembering every flow of a long clip held 1.2 MB per pair (hundreds of MB)."""
+    from functools import lru_cache
 
-    def flow(a: int, b: int) -> np.ndarray:
-        if (a, b) not in cache:
-            cache[(a, b)] = backend.flow(frames[a], frames[b])
-        return cache[(a, b)]
-
-    return flow
+    return lru_cache(maxsize=keep)(lambda a, b: backend.flow(frames[a], frames[b]))
 
 
 def dilate(mask: np.ndarray, radius: int) -> np.ndarray:
@@ -149,12 +146,14 @@ def combine(results: Sequence[SourceResult], frames: Sequence[np.ndarray], param
 
     if params.frozen and context is not None and not mattes:
         tracked = extend_frozen_people(tracked, context)
-    masks = np.zeros((n, h, w), bool)
-    for t in range(n):
+    def final_mask(t: int) -> np.ndarray:
+        union = np.zeros((h, w), bool)
         for p in tracked[t]:
-            masks[t] |= p.mask
-        masks[t] = dilate(masks[t], params.dilate_px)
-    return PeopleResult(masks=masks, people=tuple(tuple(f) for f in tracked), sources=tuple(r.name for r in results))
+            union |= p.mask
+        return dilate(union, params.dilate_px)
+
+    return PeopleResult(masks=MaskStack((final_mask(t) for t in range(n)), (h, w)),
+                        people=tuple(tuple(f) for f in tracked), sources=tuple(r.name for r in results))
 
 
 def run_people(frames: Sequence[np.ndarray], sources: Sequence, context: PeopleContext | None = None,

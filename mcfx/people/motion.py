@@ -171,9 +171,12 @@ def motion_regions(c_ep: np.ndarray, params: MotionSource = MotionSource()) -> l
     return out
 
 
-def grey_frames(frames: Sequence[np.ndarray]) -> list[np.ndarray]:
-    """(H, W) uint8 grey versions of RGB frames (a third of the frames' memory), for `explained_by_static_scene`."""
-    return [cv2.cvtColor(np.asarray(f), cv2.COLOR_RGB2GRAY) for f in frames]
+def grey_frames(frames: Sequence[np.ndarray]) -> Sequence[np.ndarray]:
+    """(H, W) uint8 grey versions of RGB frames, for `explained_by_static_scene`, each converted when asked for
+    (a list for a long clip would hold 0.15 MB a frame)."""
+    from mcfx.workspace import FrameSequence
+
+    return FrameSequence(len(frames), lambda i: cv2.cvtColor(np.asarray(frames[i]), cv2.COLOR_RGB2GRAY))
 
 
 def explained_by_static_scene(mask: np.ndarray, t: int, grey: Sequence[np.ndarray], cameras: Sequence,

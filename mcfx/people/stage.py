@@ -221,7 +221,7 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
     from mcfx.workspace import atomic_write_image, atomic_write_json, params_key
 
     progress = progress or Progress(quiet=True)
-    frames = np.asarray(ws.frames())
+    frames = ws.frames()
     n = len(frames)
     # Frames without a source pair have no parallax file; the motion source skips those frames.
     have_parallax = bool(ws.manifest["stages"].get("parallax", {}).get("complete")) and any(
@@ -272,22 +272,25 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
     from mcfx.people.refine import refine_mask
 
     def write(i: int) -> None:
-        atomic_write_image(ws.people_path(i), (result.masks[i] * 255).astype(np.uint8))
+        mask = result.masks[i]
+        atomic_write_image(ws.people_path(i), (mask * 255).astype(np.uint8))
         if not extras:
             return
         # the soft matte for compositors: the mask feathered onto the frame's colour edges
-        alpha, _ = refine_mask(frames[i], result.masks[i])
+        alpha, _ = refine_mask(frames[i], mask)
         atomic_write_image(out_dir / "alpha" / f"{i:05d}.png", np.round(alpha * 255).astype(np.uint8))
-        atomic_write_image(ws.people_tracks_path(i), track_map(result.people[i], result.masks[i].shape))
+        atomic_write_image(ws.people_tracks_path(i), track_map(result.people[i], mask.shape))
 
     with progress.stage("people: write", total=n) as tick:
         for _ in map_ordered(write, range(n), threads):
             tick.advance()
     atomic_write_json(out_dir / "keypoints.json", keypoints_json(result))
+    pixels = [int(np.count_nonzero(m)) for m in result.masks]
+    h, w = result.masks.shape[1:]
     summary = {
         "frames": n, "sources": list(result.sources),
-        "frames_with_people": int(result.masks.reshape(n, -1).any(axis=1).sum()),
-        "mean_mask_fraction": float(result.masks.mean()),
+        "frames_with_people": sum(1 for c in pixels if c),
+        "mean_mask_fraction": sum(pixels) / (n * h * w),
         "tracks": len({p.track_id for f in result.people for p in f}),
         "people_dir": str(out_dir),
     }
