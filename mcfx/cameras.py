@@ -521,23 +521,29 @@ class _Scratch:
             pc.match_image_pairs(path, matching_options=mo, pairing_options=po, verification_options=vo,
                                  device=self.device())
         self._matched[feat].update(todo)
+        self._read_verified(feat, todo)  # one database session for all of them (an open costs ~1 ms)
+
+    def _read_verified(self, feat: tuple[int, bool], pairs: list[tuple[int, int]]) -> None:
+        db = self.pycolmap.Database.open(self.db(feat, sorted({i for pair in pairs for i in pair})))
+        try:
+            ids = self._image_ids[feat]
+            for a, b in pairs:
+                lo, hi = min(a, b), max(a, b)
+                try:
+                    geom = db.read_two_view_geometry(ids[_name(lo)], ids[_name(hi)])
+                    m = np.asarray(geom.inlier_matches, dtype=np.int64).reshape(-1, 2)
+                except Exception:  # pair without a verified geometry
+                    m = np.zeros((0, 2), np.int64)
+                self._matches[(feat, lo, hi)] = m
+                self._matches[(feat, hi, lo)] = m[:, ::-1]
+        finally:
+            db.close()
 
     def verified(self, feat: tuple[int, bool], a: int, b: int) -> np.ndarray:
         """(M, 2) int keypoint indices (in a, in b) of the verified matches of an already matched pair."""
         key = (feat, a, b)
         if key not in self._matches:
-            db = self.pycolmap.Database.open(self.db(feat, [a, b]))
-            try:
-                lo, hi = min(a, b), max(a, b)
-                ids = self._image_ids[feat]
-                geom = db.read_two_view_geometry(ids[_name(lo)], ids[_name(hi)])
-                m = np.asarray(geom.inlier_matches, dtype=np.int64).reshape(-1, 2)
-            except Exception:  # pair without a verified geometry
-                m = np.zeros((0, 2), np.int64)
-            finally:
-                db.close()
-            self._matches[(feat, min(a, b), max(a, b))] = m
-            self._matches[(feat, max(a, b), min(a, b))] = m[:, ::-1]
+            self._read_verified(feat, [(a, b)])
         return self._matches[key]
 
     def set_focal(self, feat: tuple[int, bool], focal: float, known: bool = False) -> None:

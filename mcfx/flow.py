@@ -13,6 +13,8 @@ from typing import Protocol, runtime_checkable
 import cv2
 import numpy as np
 
+from mcfx.geometry import pixel_grid
+
 # OpenCV 5 ships ULTRAFAST / FAST / MEDIUM only. "fine" is configured by hand: full-resolution finest scale,
 # denser patches and more descent iterations (slower, sharper on small structures).
 _PRESETS = {
@@ -97,11 +99,14 @@ def forward_backward_error(flow_fw: np.ndarray, flow_bw: np.ndarray) -> np.ndarr
     outside image b get +inf (no consistency can be checked, so C_lr = 0 there).
     """
     h, w = flow_fw.shape[:2]
-    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
-    target = np.stack([u + flow_fw[..., 0], v + flow_fw[..., 1]], axis=-1)
-    back = warp_sample(flow_bw, target)
-    r = np.linalg.norm(flow_fw + back, axis=-1)
-    return np.where(np.isfinite(r), r, np.inf).astype(np.float32)
+    grid = pixel_grid(h, w)
+    fu, fv = flow_fw[..., 0].astype(np.float32), flow_fw[..., 1].astype(np.float32)
+    mx, my = grid[..., 0].astype(np.float32) + fu, grid[..., 1].astype(np.float32) + fv
+    back = cv2.remap(np.ascontiguousarray(flow_bw, np.float32), mx, my, cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE)
+    r = np.hypot(fu + back[..., 0], fv + back[..., 1])
+    inside = (mx >= 0) & (mx <= w - 1) & (my >= 0) & (my <= h - 1) & np.isfinite(r)
+    return np.where(inside, r, np.float32(np.inf)).astype(np.float32)
 
 
 def flow_pair(backend: FlowBackend, rgb_a: np.ndarray, rgb_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

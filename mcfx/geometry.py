@@ -8,6 +8,7 @@ integer coordinates: pixel (u, v) = column u, row v. Depth means camera-space z.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -44,10 +45,14 @@ def relative_pose(ref: Camera, src: Camera) -> np.ndarray:
     return src.world_to_cam @ invert_rigid(ref.world_to_cam)
 
 
+@lru_cache(maxsize=4)
 def pixel_grid(height: int, width: int) -> np.ndarray:
-    """(H, W, 2) float64 pixel coordinates (u, v) of every pixel centre."""
+    """(H, W, 2) float64 pixel coordinates (u, v) of every pixel centre; read-only, made once per size (the
+    parallax stage asks for it for every pair)."""
     v, u = np.mgrid[0:height, 0:width].astype(np.float64)
-    return np.stack([u, v], axis=-1)
+    grid = np.stack([u, v], axis=-1)
+    grid.flags.writeable = False
+    return grid
 
 
 def backproject(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -133,7 +138,8 @@ def epipolar_residual(F: np.ndarray, uv_ref: np.ndarray, uv_src: np.ndarray) -> 
 
 
 def triangulate_ref_depth(
-    K_ref: np.ndarray, K_src: np.ndarray, ref_to_src: np.ndarray, uv_ref: np.ndarray, uv_src: np.ndarray
+    K_ref: np.ndarray, K_src: np.ndarray, ref_to_src: np.ndarray, uv_ref: np.ndarray, uv_src: np.ndarray,
+    foot: np.ndarray | None = None,
 ) -> np.ndarray:
     """Depth (z in the reference camera) of the point seen at uv_ref (ref) and uv_src (src), (..., 2) each.
 
@@ -141,11 +147,13 @@ def triangulate_ref_depth(
     grid): the source pixel is first moved onto its epipolar line, and the depth is the one whose
     projection lands there, i.e. the minimiser of the source reprojection error (same depth as the
     plane-plus-parallax form). Returns (...) float64; NaN where undefined (parallel rays, no baseline),
-    and negative values for points behind a camera.
+    and negative values for points behind a camera. foot: uv_src already moved onto its epipolar line
+    (`epipolar_residual`'s second result, for F of these cameras at any scale), when the caller has it.
     """
     R, t = ref_to_src[:3, :3], ref_to_src[:3, 3]
-    F = np.linalg.inv(K_src).T @ skew(t) @ R @ np.linalg.inv(K_ref)
-    _, foot = epipolar_residual(F, uv_ref, uv_src)
+    if foot is None:
+        F = np.linalg.inv(K_src).T @ skew(t) @ R @ np.linalg.inv(K_ref)
+        _, foot = epipolar_residual(F, uv_ref, uv_src)
     # Projective image of the ref ray's direction in src: A = M [u, v, 1]; of the src centre offset: B.
     M = K_src @ R @ np.linalg.inv(K_ref)
     B = K_src @ t

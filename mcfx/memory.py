@@ -59,10 +59,8 @@ def release_freed_memory() -> None:
     """Hand memory that a finished stage freed back to the OS (glibc keeps freed heap pages, so the next
     stage's peak would stack on the last one's); no-op where the C library has no malloc_trim."""
     import ctypes
-    import gc
 
-    gc.collect()
-    try:
+    try:  # (no gc.collect: arrays go when their last reference does; a full collection cost 40 ms a stage)
         ctypes.CDLL("libc.so.6").malloc_trim(0)
     except (OSError, AttributeError):
         pass

@@ -216,8 +216,8 @@ def pair_parallax(
 
     T = relative_pose(ref, src)
     F = fundamental_matrix(ref, src)
-    gamma, _ = epipolar_residual(F / max(float(np.linalg.norm(F)), 1e-300), uv, q)  # F is defined up to scale
-    depth = triangulate_ref_depth(ref.K, src.K, T, uv, q)
+    gamma, foot = epipolar_residual(F / max(float(np.linalg.norm(F)), 1e-300), uv, q)  # F is defined up to scale
+    depth = triangulate_ref_depth(ref.K, src.K, T, uv, q, foot=foot)
     # A baseline at rounding-noise level (a pure rotation solved in floating point) is no baseline: its
     # "epipolar lines" point anywhere, and anything that moves would triangulate with a large ray angle.
     if np.linalg.norm(src.center - ref.center) <= 1e-9 * max(np.linalg.norm(src.center), np.linalg.norm(ref.center)):
@@ -273,9 +273,7 @@ def fuse_candidates(
     # K is small (a few sources), so K^2 comparisons beat sorting along the candidate axis.
     med = np.full(total.shape, np.inf, np.float32)
     for k in range(len(logd)):
-        at_or_below = np.zeros_like(total)
-        for j in range(len(logd)):
-            at_or_below += np.where(logd[j] <= logd[k], wts[j], 0.0)
+        at_or_below = np.where(logd <= logd[k], wts, np.float32(0.0)).sum(0)
         is_med = valid[k] & (at_or_below >= half)
         med = np.where(is_med & (logd[k] < med), logd[k], med)
     med = np.where(np.isfinite(med), med, 0.0)
