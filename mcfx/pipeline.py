@@ -271,7 +271,7 @@ def stage_depth(ws: Workspace, frames, cameras_: Sequence[Camera], people_masks:
     Resumes frame by frame. The engine first sees `prepare_frames` frames spread over the clip to fix its
     clip-wide estimates. threads: frames fused side by side (the engine has its own `threads`)."""
     from mcfx.engines.base import FrameInputs
-    from mcfx.engines.temporal import fuse_static_depth
+    from mcfx.engines.temporal import StaticPoints, fuse_static_depth, static_points
     from mcfx.parallax import ParallaxParams, grow_person_mask
     from mcfx.parallel import map_ordered
 
@@ -320,6 +320,7 @@ def stage_depth(ws: Workspace, frames, cameras_: Sequence[Camera], people_masks:
             or any(j in redo for j in range(i - temporal_window, i + temporal_window + 1))]
     depths: dict[int, np.ndarray] = {}
     static: dict[int, np.ndarray] = {}
+    points: dict[int, StaticPoints] = {}  # each frame unprojected once for all the windows it is in
 
     def window_of(i: int) -> range:
         return range(max(0, i - temporal_window), min(ws.n_frames, i + temporal_window + 1))
@@ -329,17 +330,18 @@ def stage_depth(ws: Workspace, frames, cameras_: Sequence[Camera], people_masks:
             if j not in depths:
                 depths[j] = np.load(ws.engine_depth_path(j), allow_pickle=False)
                 static[j] = ~grow_person_mask(people_masks[j], grow_px)
+                points[j] = static_points(depths[j], cameras_[j], static[j])
         return i
 
     def fuse_one(i: int) -> np.ndarray:
-        return fuse_static_depth(i, depths, cameras_, static, temporal_window, temporal_tolerance)
+        return fuse_static_depth(i, depths, cameras_, static, temporal_window, temporal_tolerance, points)
 
     with progress.stage("depth: temporal fusion", total=len(fuse)) as tick:
         for i, fused in zip(fuse, map_ordered(fuse_one, (load_window(i) for i in fuse), threads)):
             atomic_save_npy(ws.depth_path(i), fused)
             # frames before this window are needed by no later frame (fuse is in order)
             for j in [j for j in depths if j < i - temporal_window]:
-                del depths[j], static[j]
+                del depths[j], static[j], points[j]
             tick.advance()
     stage.finish({"engine": engine.name})
 

@@ -16,11 +16,12 @@ static point removes that noise where it matters to editors: flicker.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Mapping, Sequence
 
 import numpy as np
 
-from mcfx.geometry import Camera, reproject_pixels
+from mcfx.geometry import Camera, relative_pose, reproject_pixels
 
 
 def reprojection_disagreement(
@@ -89,16 +90,44 @@ def temporal_consistency(
     return float(np.median(pooled)) if pooled.size else float("nan")
 
 
+@dataclass(frozen=True)
+class StaticPoints:
+    """A frame's static pixels as points in its own camera (x, y, z (M,) float64 each): made once per frame
+    and splatted into every frame of the fusion window it belongs to (8 with the default window)."""
+
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+
+
+def static_points(depth: np.ndarray, camera: Camera, static: np.ndarray) -> StaticPoints:
+    """Frame's static pixels with a positive finite depth, unprojected: `StaticPoints`."""
+    ys, xs = np.nonzero(static & np.isfinite(depth) & (depth > 0))
+    d = depth[ys, xs].astype(np.float64)
+    K = camera.K
+    return StaticPoints((xs - K[0, 2]) / K[0, 0] * d, (ys - K[1, 2]) / K[1, 1] * d, d)
+
+
+def splat_points(points: StaticPoints, camera_j: Camera, camera_i: Camera, shape: tuple[int, int]) -> np.ndarray:
+    """Frame j's static points seen from camera i: (H, W) z-depth in i (nearest point per pixel), inf where
+    no point lands."""
+    h, w = shape
+    T = relative_pose(camera_j, camera_i)
+    X, Y, Z = (T[k, 0] * points.x + T[k, 1] * points.y + T[k, 2] * points.z + T[k, 3] for k in range(3))
+    K = camera_i.K
+    safe_z = np.where(np.abs(Z) > 1e-12, Z, 1e-12)
+    u = np.round(K[0, 0] * X / safe_z + K[0, 2]).astype(np.int64)
+    v = np.round(K[1, 1] * Y / safe_z + K[1, 2]).astype(np.int64)
+    ok = (Z > 1e-9) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    out = np.full(h * w, np.inf)
+    np.minimum.at(out, v[ok] * w + u[ok], Z[ok])  # the nearest point per pixel is what camera i sees
+    return out.reshape(h, w)
+
+
 def splat_depth(depth_j: np.ndarray, camera_j: Camera, camera_i: Camera, static_j: np.ndarray) -> np.ndarray:
     """Frame j's static points seen from camera i: (H, W) z-depth in i (nearest point per pixel), inf where
     no point lands. depth_j, static_j: (H, W) of frame j; both frames share the image size."""
-    h, w = depth_j.shape
-    ys, xs = np.nonzero(static_j & np.isfinite(depth_j) & (depth_j > 0))
-    u, v, z = reproject_pixels(depth_j, ys, xs, camera_j, camera_i)
-    ok = (z > 1e-9) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
-    out = np.full(h * w, np.inf)
-    np.minimum.at(out, v[ok] * w + u[ok], z[ok])  # the nearest point per pixel is what camera i sees
-    return out.reshape(h, w)
+    return splat_points(static_points(depth_j, camera_j, static_j), camera_j, camera_i, depth_j.shape)
 
 
 def fuse_static_depth(
@@ -108,13 +137,15 @@ def fuse_static_depth(
     static_masks: Mapping[int, np.ndarray],
     window: int = 4,
     tolerance: float = 0.1,
+    points: Mapping[int, StaticPoints] | None = None,
 ) -> np.ndarray:
     """Frame `index`'s depth (H, W) float32 with its static pixels averaged over frames index +- window.
 
     depths, static_masks: frame -> (H, W) array for (at least) the frames of the window; cameras: every
     frame's camera. A neighbour's point counts where its log depth is within `tolerance` of the frame's
     own; the frame's own value always counts, so a pixel no neighbour confirms keeps it. Pixels outside
-    static_masks[index] (people) are returned unchanged.
+    static_masks[index] (people) are returned unchanged. points: frame -> its `static_points`, where the caller
+    keeps them for the frames of several windows (else they are made here for each use).
     """
     own = depths[index].astype(np.float64)
     log_own = np.log(own)
@@ -122,7 +153,9 @@ def fuse_static_depth(
     for j in range(index - window, index + window + 1):
         if j == index or j not in depths:
             continue
-        z = splat_depth(depths[j], cameras[j], cameras[index], static_masks[j])
+        pts = points[j] if points is not None and j in points else \
+            static_points(depths[j], cameras[j], static_masks[j])
+        z = splat_points(pts, cameras[j], cameras[index], own.shape)
         seen = np.isfinite(z)
         log_z = np.log(np.where(seen, z, 1.0))
         agree = seen & (np.abs(log_z - log_own) <= tolerance)
