@@ -6,7 +6,7 @@ import numpy as np
 
 from mcfx.geometry import Camera
 from mcfx.people.base import PeopleContext, Person
-from mcfx.people.frozen import extend_frozen_people
+from mcfx.people.frozen import extend_frozen_people, still_people
 
 H, W, N, Z = 60, 80, 30, 4.0
 K = np.array([[60.0, 0, 39.5], [0, 60.0, 29.5], [0, 0, 1]])
@@ -37,7 +37,9 @@ def test_a_frozen_person_seen_in_a_few_frames_is_found_in_all_and_a_walker_is_no
         tracked.append(people)
     c_ep = [np.ones((H, W), np.float32) for _ in range(N)]  # both look epipolar-consistent
     depth = [np.full((H, W), Z, np.float32) for _ in range(N)]
-    out = extend_frozen_people(tracked, PeopleContext(epipolar_confidence=c_ep, cameras=cams, scene_depth=depth))
+    context = PeopleContext(epipolar_confidence=c_ep, cameras=cams, scene_depth=depth)
+    assert set(still_people(tracked, context)) == {0}  # the walker passes the C_ep test, not the geometry
+    out = extend_frozen_people(tracked, context)
     for t in range(N):
         frozen = [p for p in out[t] if p.track_id == 0]
         assert len(frozen) == 1

@@ -49,6 +49,12 @@ def test_depth_for_every_frame_matches_ground_truth(depth_run):
     assert np.median(rel[people]) < 0.25
     assert np.median(rel[people]) < 0.5 * np.median(wall_error[people])
     assert summary.temporal_consistency is not None and summary.temporal_consistency < 0.05
+    # both people walk: no track is taken for someone standing still (people/tracks.json)
+    tracks = json.loads((Path(ws) / "people" / "tracks.json").read_text())["tracks"]
+    assert tracks and not any(t["still"] for t in tracks)
+    # every stage reports its peak memory, and the run's peak is the largest of them
+    assert set(summary.peak_rss_mb) >= {"decode", "people_initial", "cameras", "parallax", "people", "depth", "total"}
+    assert summary.peak_rss_mb["total"] >= max(v for k, v in summary.peak_rss_mb.items() if k != "total") > 50
 
 
 def test_temporal_fusion_makes_static_depth_steadier_and_no_worse(depth_run):

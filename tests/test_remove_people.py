@@ -208,3 +208,39 @@ def test_lazy_sequence_loads_on_demand_and_caches():
     assert seq[3] == 30 and calls == [3, 4, 0, 1, 3]  # evicted (cache of 2), loaded again
     with pytest.raises(IndexError):
         seq[5]
+
+
+def test_whom_to_remove_moving_by_default_when_someone_stands_still(tmp_path):
+    """people/tracks.json says who stands still: the default removes the others, `all` everyone, and a
+    workspace without the file is told how to get it."""
+    import json
+    from types import SimpleNamespace
+
+    from mcfx.cli.remove_people import chosen_tracks
+    from mcfx.errors import McfxError
+    from mcfx.people.base import MaskStack, PeopleResult, Person
+    from mcfx.people.stage import tracks_json
+
+    box = np.zeros((8, 8), bool)
+    box[2:5, 2:5] = True
+    people = ((Person(mask=box, track_id=0, source="learned"), Person(mask=box, track_id=2, source="motion")),
+              (Person(mask=box, track_id=0, source="learned+frozen"),))
+    result = PeopleResult(masks=MaskStack([box, box], (8, 8)), people=people, sources=("learned", "motion"),
+                          still_tracks=frozenset({0}))
+    doc = tracks_json(result)
+    assert doc["tracks"] == [
+        {"id": 0, "first": 0, "last": 1, "frames": 2, "still": True, "sources": ["learned", "learned+frozen"]},
+        {"id": 2, "first": 0, "last": 0, "frames": 1, "still": False, "sources": ["motion"]}]
+    ws = SimpleNamespace(path=tmp_path, n_frames=2)
+    with pytest.raises(McfxError, match="tracks.json"):
+        chosen_tracks(ws, ("moving",))
+    assert chosen_tracks(ws, ()) is None  # nothing known about who stands still: everyone
+    (tmp_path / "people").mkdir()
+    (tmp_path / "people" / "tracks.json").write_text(json.dumps(doc))
+    assert chosen_tracks(ws, ()) == [2]
+    assert chosen_tracks(ws, ("moving",)) == [2]
+    assert chosen_tracks(ws, ("all",)) is None
+    assert chosen_tracks(ws, ("0",)) == [0]
+    doc["tracks"][1]["still"] = True  # everyone stands still: the default is everyone again
+    (tmp_path / "people" / "tracks.json").write_text(json.dumps(doc))
+    assert chosen_tracks(ws, ()) is None

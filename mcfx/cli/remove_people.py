@@ -77,16 +77,39 @@ def workspace_sequences(ws):
     return cams, depths, masks
 
 
+def moving_tracks(ws) -> tuple[list[int], list[int]]:
+    """(ids of the tracks that move, ids of those that stand still) from people/tracks.json."""
+    from mcfx.people.stage import load_tracks
+
+    tracks = load_tracks(ws)
+    if tracks is None:
+        raise McfxError("this workspace's people stage does not say who stands still (no people/tracks.json)",
+                        "re-run `mcfx people CLIP --force` (or `mcfx depth CLIP --force`), or pass --people all")
+    return [t["id"] for t in tracks if not t["still"]], [t["id"] for t in tracks if t["still"]]
+
+
 def chosen_tracks(ws, specs: tuple[str, ...]) -> list[int] | None:
-    """Track ids from --people values: None for everyone ("all", or none given); an integer is a track id
-    (the numbers of `mcfx people --preview`); FRAME:X,Y is whoever covers that source pixel of that frame."""
-    if not specs or any(s.strip().lower() == "all" for s in specs):
+    """Track ids from --people values: None for everyone ("all"); "moving" is every person who does not
+    stand still (the default when some do and someone moves; else everyone); an integer is a track id (the
+    numbers of `mcfx people --preview`); FRAME:X,Y is whoever covers that source pixel of that frame."""
+    if not specs:
+        from mcfx.people.stage import load_tracks
+
+        tracks = load_tracks(ws) or []
+        if any(t["still"] for t in tracks) and any(not t["still"] for t in tracks):
+            specs = ("moving",)
+        else:
+            return None
+    if any(s.strip().lower() == "all" for s in specs):
         return None
     ids: list[int] = []
     for spec in specs:
         for part in spec.split(";"):
             part = part.strip()
             if not part:
+                continue
+            if part.lower() == "moving":
+                ids += moving_tracks(ws)[0]
                 continue
             if part.isdigit():
                 ids.append(int(part))
@@ -128,9 +151,10 @@ def chosen_tracks(ws, specs: tuple[str, ...]) -> list[int] | None:
                    "uint16: 0 not a hole, 65535 inpainted, 65534 person left in place, else 1 + source frame) "
                    "to this folder.")
 @click.option("--allow-empty", is_flag=True, help="When no people are found, copy the clip unchanged instead of failing.")
-@click.option("--people", "people_specs", multiple=True, metavar="all|ID|FRAME:X,Y",
-              help="Whom to remove (repeatable): everyone (default), a track id shown by `mcfx people --preview`, "
-                   "or whoever covers pixel X,Y (source resolution) of FRAME. The others stay as filmed.")
+@click.option("--people", "people_specs", multiple=True, metavar="all|moving|ID|FRAME:X,Y",
+              help="Whom to remove (repeatable): everyone, everyone who moves (the default when some people "
+                   "stand still, else everyone), a track id shown by `mcfx people --preview`, or whoever covers "
+                   "pixel X,Y (source resolution) of FRAME. The others stay as filmed.")
 @click.option("--inpaint-unseen", is_flag=True,
               help="Also remove people whose background no other frame saw (inpainted, so smeared); by default "
                    "they are left in place with a warning.")
@@ -180,6 +204,10 @@ def remove_people_command(clip, output, workspace, fps, window, max_sources, dil
              [f"no people found; copied {ws.n_frames} frames unchanged to {out}"])
         return
     ids = chosen_tracks(ws, people_specs)
+    if not people_specs and ids is not None:
+        still = moving_tracks(ws)[1]
+        progress.message(f"remove-people: {len(still)} people stand still (tracks {', '.join(map(str, still))}) and "
+                         "stay as filmed; pass --people all to remove them too")
     holes = None if ids is None else LazySequence(
         ws.n_frames, lambda i: select_people(_tracks_or_fail(ws, i), ids), cache=16)
     params = RemovePeopleParams(window=window, max_sources=max_sources, dilate=dilate)

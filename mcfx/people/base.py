@@ -189,11 +189,13 @@ class PeopleResult:
     masks: the N final (tracked, dilated) (H, W) bool person masks: a `MaskStack` (or an (N, H, W) array).
     people: per frame, the tracked people (instance masks before dilation, joints, track ids).
     sources: names of the sources that contributed.
+    still_tracks: the track ids of people who stand still (`frozen.still_people`; empty without cameras).
     """
 
     masks: "MaskStack | np.ndarray"
     people: tuple[tuple[Person, ...], ...]
     sources: tuple[str, ...]
+    still_tracks: frozenset[int] = frozenset()
 
     @property
     def n_frames(self) -> int:

@@ -20,7 +20,7 @@ import numpy as np
 
 from mcfx.flow import DISFlow, FlowBackend
 from mcfx.people.base import MaskStack, PeopleContext, PeopleResult, Person, SourceResult
-from mcfx.people.frozen import extend_frozen_people
+from mcfx.people.frozen import extend_frozen_people, still_people
 from mcfx.people.tracking import FlowFn, TrackingParams, assign_tracks, fill_gaps
 from mcfx.progress import Progress
 
@@ -144,8 +144,10 @@ def combine(results: Sequence[SourceResult], frames: Sequence[np.ndarray], param
             offset = 1 + max((p.track_id for f in tracked for p in f), default=-1)
             tracked = [list(a) + [replace(p, track_id=p.track_id + offset) for p in b] for a, b in zip(tracked, moving)]
 
+    still: dict = {}
     if params.frozen and context is not None and not mattes:
-        tracked = extend_frozen_people(tracked, context)
+        still = still_people(tracked, context)
+        tracked = extend_frozen_people(tracked, context, still=still)
     def final_mask(t: int) -> np.ndarray:
         union = np.zeros((h, w), bool)
         for p in tracked[t]:
@@ -153,7 +155,8 @@ def combine(results: Sequence[SourceResult], frames: Sequence[np.ndarray], param
         return dilate(union, params.dilate_px)
 
     return PeopleResult(masks=MaskStack((final_mask(t) for t in range(n)), (h, w)),
-                        people=tuple(tuple(f) for f in tracked), sources=tuple(r.name for r in results))
+                        people=tuple(tuple(f) for f in tracked), sources=tuple(r.name for r in results),
+                        still_tracks=frozenset(still))
 
 
 def run_people(frames: Sequence[np.ndarray], sources: Sequence, context: PeopleContext | None = None,

@@ -54,15 +54,23 @@ def _moved_mask(mask: np.ndarray, depth: np.ndarray, cam_from, cam_to) -> np.nda
     return cv2.morphologyEx(out, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8)) > 0
 
 
-def extend_frozen_people(tracked: Sequence[Sequence[Person]], context: PeopleContext,
-                         params: FrozenParams = FrozenParams()) -> list[list[Person]]:
-    """Per frame, the people of `tracked` plus, for every track that stands still, its mask moved from its
-    reference sighting into the frames where it was missed (source "<source>+frozen", score 0). Needs context.epipolar_confidence, cameras and scene_depth (else returns
-    the tracks unchanged)."""
+@dataclass(frozen=True)
+class StillPerson:
+    """A track that stands still: its reference sighting (frame, person) and the z-depth on its mask."""
+
+    frame: int
+    person: Person
+    depth: np.ndarray
+
+
+def still_people(tracked: Sequence[Sequence[Person]], context: PeopleContext,
+                 params: FrozenParams = FrozenParams()) -> dict[int, StillPerson]:
+    """The tracks of `tracked` that stand still (epipolar-consistent, and their reference sighting moved with
+    the cameras lands on their other sightings), by track id. Needs context.epipolar_confidence, cameras and
+    scene_depth (else {})."""
     maps, cams, depths = context.epipolar_confidence, context.cameras, context.scene_depth
-    out = [list(people) for people in tracked]
     if maps is None or cams is None or depths is None:
-        return out
+        return {}
     # One pass over the frames (each frame's maps read once; they may be loaded from disk on demand):
     # per sighting its median C_ep, its size and how much of it has parallax depth.
     seen: dict[int, dict[int, Person]] = {}
@@ -77,6 +85,7 @@ def extend_frozen_people(tracked: Sequence[Sequence[Person]], context: PeopleCon
                 seen.setdefault(p.track_id, {})[t] = p
                 cep[p.track_id, t] = _median_cep(p, c_ep)
                 known_px[p.track_id, t] = -1 if d is None else int(np.count_nonzero(p.mask & (d > 0)))
+    still: dict[int, StillPerson] = {}
     for track, sightings in seen.items():
         if len(sightings) < params.min_sightings:
             continue
@@ -110,10 +119,25 @@ def extend_frozen_people(tracked: Sequence[Sequence[Person]], context: PeopleCon
                 checks.append(np.count_nonzero(moved & p.mask) / union if union else 0.0)
         if len(checks) < 2 or np.median(checks) < params.min_overlap:
             continue
+        still[track] = StillPerson(t_ref, ref, depth)
+    return still
+
+
+def extend_frozen_people(tracked: Sequence[Sequence[Person]], context: PeopleContext,
+                         params: FrozenParams = FrozenParams(),
+                         still: dict[int, StillPerson] | None = None) -> list[list[Person]]:
+    """Per frame, the people of `tracked` plus, for every track that stands still (`still_people`, or as
+    given), its mask moved from its reference sighting into the frames where it was missed (source
+    "<source>+frozen", score 0). Without cameras (context) the tracks come back unchanged."""
+    out = [list(people) for people in tracked]
+    cams = context.cameras
+    still = still_people(tracked, context, params) if still is None else still
+    for track, ref in still.items():
+        seen_at = {t for t, people in enumerate(tracked) for p in people if p.track_id == track}
         for t in range(len(out)):
-            if t in sightings or cams[t] is None:
+            if t in seen_at or cams[t] is None:
                 continue  # where the detector saw them, its mask stands (the moved one is coarser)
-            moved = _moved_mask(ref.mask, depth, cams[t_ref], cams[t])
+            moved = _moved_mask(ref.person.mask, ref.depth, cams[ref.frame], cams[t])
             if moved.any():
-                out[t].append(Person(mask=moved, score=0.0, source=f"{ref.source}+frozen", track_id=track))
+                out[t].append(Person(mask=moved, score=0.0, source=f"{ref.person.source}+frozen", track_id=track))
     return out

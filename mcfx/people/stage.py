@@ -1,6 +1,8 @@
 """The people stage on a clip workspace, and the public files it writes.
 
     people/%05d.png       uint8, 255 = person (final, dilated mask)
+    people/tracks.json    {"format": "mcfx-tracks-1", "tracks": [{"id", "first", "last", "frames", "still",
+                           "sources"}]}: each track id of people/tracks/ and keypoints.json; still = stands still
     people/keypoints.json {"format": "mcfx-keypoints-1", "width", "height", "joint_names": [18 names],
                            "joint_labels": [18 official labels], "frames": [{"index", "people": [
                            {"track_id", "source", "score", "joints": [[u, v, conf] or null] * 18}]}]}
@@ -285,6 +287,7 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
         for _ in map_ordered(write, range(n), threads):
             tick.advance()
     atomic_write_json(out_dir / "keypoints.json", keypoints_json(result))
+    atomic_write_json(out_dir / "tracks.json", tracks_json(result))
     pixels = [int(np.count_nonzero(m)) for m in result.masks]
     h, w = result.masks.shape[1:]
     summary = {
@@ -292,6 +295,7 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
         "frames_with_people": sum(1 for c in pixels if c),
         "mean_mask_fraction": sum(pixels) / (n * h * w),
         "tracks": len({p.track_id for f in result.people for p in f}),
+        "still_tracks": sorted(int(k) for k in result.still_tracks),
         "people_dir": str(out_dir),
     }
     if preview:
@@ -304,6 +308,38 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
         summary["preview"] = str(ws.path / "people_preview.mp4")
     stage.finish(summary)
     return summary
+
+
+TRACKS_FORMAT = "mcfx-tracks-1"
+
+
+def tracks_json(result: PeopleResult) -> dict:
+    """The tracks.json document: per track (the ids of people/tracks/ and keypoints.json) its first and last
+    frame, how many frames it is in, whether the person stands still (`frozen.still_people`) and the
+    sources that found it."""
+    tracks: dict[int, dict] = {}
+    for t, people in enumerate(result.people):
+        for p in people:
+            if p.track_id < 0:
+                continue
+            entry = tracks.setdefault(p.track_id, {"id": int(p.track_id), "first": t, "last": t, "frames": 0,
+                                                   "still": p.track_id in result.still_tracks, "sources": set()})
+            entry["last"], entry["frames"] = t, entry["frames"] + 1
+            entry["sources"].add(p.source)
+    return {"format": TRACKS_FORMAT, "tracks": [{**e, "sources": sorted(e["sources"])}
+                                                for _, e in sorted(tracks.items())]}
+
+
+def load_tracks(ws) -> list[dict] | None:
+    """The tracks of a workspace's people/tracks.json, or None when the people stage that wrote it predates
+    the file."""
+    path = ws.path / "people" / "tracks.json"
+    if not path.exists():
+        return None
+    doc = json.loads(path.read_text())
+    if doc.get("format") != TRACKS_FORMAT:
+        raise McfxError(f"{path} is not in the {TRACKS_FORMAT} format", "re-run `mcfx people CLIP --force`")
+    return list(doc["tracks"])
 
 
 def track_map(people: Sequence[Person], shape: tuple[int, int]) -> np.ndarray:
