@@ -196,31 +196,32 @@ class MediapipeSource:
         import mediapipe as mp
 
         found = list(found)
+        fill = np.median(rgb.reshape(-1, 3), axis=0).astype(np.uint8)  # the colour people are painted out with
         if self.second_pass and found:
-            hidden, painted = self._paint_out(rgb, found)
+            hidden, painted = self._paint_out(rgb, found, fill)
             more = self._people(second.detect(mp.Image(image_format=mp.ImageFormat.SRGB, data=painted)), h, w)
             found += [p for p in more if p.mask.any() and
                       np.count_nonzero(p.mask & hidden) <= self.max_overlap * np.count_nonzero(p.mask)]
         if self.tiles and w > h:
-            found += self._tile_pass(second, rgb, found)
+            found += self._tile_pass(second, rgb, found, fill)
         return found
 
-    def _paint_out(self, rgb: np.ndarray, people: Sequence[Person]) -> tuple[np.ndarray, np.ndarray]:
-        """(the people's grown union mask, the frame with it painted the frame's median colour)."""
+    def _paint_out(self, rgb: np.ndarray, people: Sequence[Person], fill: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(the people's grown union mask, the frame with it painted `fill`, the frame's median colour)."""
         hidden = np.zeros(rgb.shape[:2], bool)
         for p in people:
             hidden |= p.mask
         hidden = cv2.dilate(hidden.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
         painted = rgb.copy()
-        painted[hidden] = np.median(rgb.reshape(-1, 3), axis=0).astype(np.uint8)
+        painted[hidden] = fill
         return hidden, painted
 
-    def _tile_pass(self, detector, rgb: np.ndarray, found: Sequence[Person]) -> list[Person]:
+    def _tile_pass(self, detector, rgb: np.ndarray, found: Sequence[Person], fill: np.ndarray) -> list[Person]:
         """People in overlapping square tiles of the frame, the ones found so far painted out (see `tiles`)."""
         import mediapipe as mp
 
         h, w = rgb.shape[:2]
-        hidden, painted = self._paint_out(rgb, found)
+        hidden, painted = self._paint_out(rgb, found, fill)
         more: list[Person] = []
         for x in np.linspace(0, w - h, int(np.ceil(w / h)) + 1).round().astype(int):
             tile = np.ascontiguousarray(painted[:, x:x + h])
