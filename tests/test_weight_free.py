@@ -329,3 +329,41 @@ def test_prepare_fixes_one_floor_and_height_for_every_batch():
         floors.append(engine.last_floor)
         assert engine.last_person_height == engine.clip_person_height
     assert floors[0] is floors[1] is engine.floor_plane
+
+
+def _band_p90(out: np.ndarray, gt: np.ndarray, person: np.ndarray, px: float = 7.0) -> float:
+    """p90 |log error| on static pixels within px of a true person (the band of bench_people_edges)."""
+    import cv2
+
+    near = cv2.distanceTransform((~person).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE) <= px
+    band = near & ~person
+    return float(np.percentile(np.abs(np.log(out[band] / gt[band])), 90))
+
+
+def test_spilled_people_mask_leaves_no_halo_on_the_background():
+    """A people mask that spills 4 px onto the wall and floor (as the detector's do): without moving the
+    outline onto the colour edge the spill carries the person's depth (a halo); with it, the band around
+    the person has the background's depth."""
+    import dataclasses
+
+    import cv2
+
+    from mcfx.engines.weight_free import snap_to_edges
+
+    cam = _camera(144, 256)
+    f, gt, ids = _frame(cam, [(-1.0, 4.5, -0.2), (0.4, 5.5, -0.3)], seed=3)
+    person = ids > 0
+    spill = cv2.dilate(person.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (9, 9))) > 0
+    f = dataclasses.replace(f, human_mask=spill, parallax_depth=np.where(spill, 0, f.parallax_depth),
+                            confidence=np.where(spill, 0, f.confidence))
+    snapped = snap_to_edges(f.image, spill)
+    assert np.count_nonzero(snapped & ~person) < 0.1 * np.count_nonzero(spill & ~person)
+    assert np.count_nonzero(person & ~snapped) < 0.02 * np.count_nonzero(person)
+    off = GeometricEngine(GeometricParams(snap_inner=0, snap_outer=0)).predict([f])[0]
+    on = GeometricEngine().predict([f])[0]
+    band_off, band_on = _band_p90(off, gt, person), _band_p90(on, gt, person)
+    # measured: 0.63 without (the spill has the person's depth), 0.010 with
+    assert band_on < 0.5 * band_off
+    assert band_on < 0.05
+    # the people keep their own depth
+    assert np.median(np.abs(np.log(on[person] / gt[person]))) < 0.05
