@@ -6,7 +6,8 @@ people masks and parallax, and the depth compared with the member's ground truth
     python benchmarks/edges_engine.py DIR [--members 0,2] [--family-size 10] [--set name=value ...]
 
 --set overrides GeometricParams fields (e.g. --set ring=0.02). Prints one line per member: the region
-table's medians / p90, si-full, si-hum, and the engine and fusion seconds.
+table's medians / p90, si-full, si-hum, and the engine and fusion seconds (wall and this process's CPU:
+on a shared machine compare the CPU seconds).
 """
 
 from __future__ import annotations
@@ -55,21 +56,23 @@ def rerun_depth(ws, params, threads: int = 1, step: int = 1) -> tuple[np.ndarray
 
     inputs = [inputs_of(i) for i in range(n)]
     engine = GeometricEngine(params, threads=threads)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     sample = np.unique(np.linspace(0, n - 1, min(n, 24)).round().astype(int))
     engine.prepare([inputs[int(i)] for i in sample])
     raw = []
     chosen = inputs[::step]
     for start in range(0, len(chosen), 4 * threads):
         raw += engine.predict(chosen[start:start + 4 * threads])
-    t_engine = time.perf_counter() - t0
+    t_engine, c_engine = time.perf_counter() - t0, time.process_time() - c0
     if step > 1:
-        return np.stack(raw), {"engine_s": t_engine, "fusion_s": 0.0, "raw": np.stack(raw)}
-    t0 = time.perf_counter()
+        return np.stack(raw), {"engine_s": t_engine, "engine_cpu_s": c_engine, "fusion_s": 0.0,
+                               "fusion_cpu_s": 0.0, "raw": np.stack(raw)}
+    t0, c0 = time.perf_counter(), time.process_time()
     depths = dict(enumerate(raw))
     static = {i: ~grow_person_mask(people[i], grow_px) for i in range(n)}
     fused = np.stack([fuse_static_depth(i, depths, cams, static, 4, 0.1) for i in range(n)])
-    return fused, {"engine_s": t_engine, "fusion_s": time.perf_counter() - t0, "raw": np.stack(raw)}
+    return fused, {"engine_s": t_engine, "engine_cpu_s": c_engine, "fusion_s": time.perf_counter() - t0,
+                   "fusion_cpu_s": time.process_time() - c0, "raw": np.stack(raw)}
 
 
 def main() -> None:
@@ -111,7 +114,8 @@ def main() -> None:
                   f"covered {r['covered_median']:.3f}/{r['covered_p90']:.3f} "
                   f"uncovered {r['uncovered_median']:.3f}/{r['uncovered_p90']:.3f} "
                   f"people {r['people_median']:.3f}/{r['people_p90']:.3f} si-full {r['si_full']:.3f} "
-                  f"si-hum {r['si_hum']:.3f} | engine {t['engine_s']:.1f} s fusion {t['fusion_s']:.1f} s",
+                  f"si-hum {r['si_hum']:.3f} | engine {t['engine_s']:.1f} s ({t['engine_cpu_s']:.1f} s CPU) "
+                  f"fusion {t['fusion_s']:.1f} s ({t['fusion_cpu_s']:.1f} s CPU)",
                   flush=True)
 
 

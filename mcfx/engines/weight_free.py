@@ -663,8 +663,7 @@ class GeometricEngine:
         if floor is None:
             return None
         heights = []
-        for f in frames:
-            f = self._snapped(f)
+        for f in frames:  # the masks as given: outlines moved by a few pixels change no one's height much
             _, _, _, env_valid, ring_px = self._environment(f)
             heights += [r.height for r in self._person_priors(f, floor, env_valid, ring_px)[3] if r.kind == "contact"]
         heights = [x for x in heights if np.isfinite(x) and x > 0]
