@@ -359,8 +359,8 @@ def test_spilled_people_mask_leaves_no_halo_on_the_background():
     snapped = snap_to_edges(f.image, spill)
     assert np.count_nonzero(snapped & ~person) < 0.1 * np.count_nonzero(spill & ~person)
     assert np.count_nonzero(person & ~snapped) < 0.02 * np.count_nonzero(person)
-    off = GeometricEngine().predict([f])[0]  # the default: masks as given
-    on = GeometricEngine(GeometricParams(snap_inner=0.016, snap_outer=0.004)).predict([f])[0]
+    off = GeometricEngine(GeometricParams(snap_inner=0, snap_outer=0)).predict([f])[0]
+    on = GeometricEngine().predict([f])[0]
     band_off, band_on = _band_p90(off, gt, person), _band_p90(on, gt, person)
     # measured: 0.63 without (the spill has the person's depth), 0.010 with
     assert band_on < 0.5 * band_off

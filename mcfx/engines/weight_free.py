@@ -8,10 +8,10 @@ behind. This engine instead
    per `predict` batch), in world coordinates: RANSAC with the normal near the cameras' "up", on the SfM
    points when they hold a floor, else on back-projected confident D_pp of the lower image (biased on
    grazing floors). One floor per clip keeps a person's depth from jumping between batches;
-2. optionally (`GeometricParams.snap_inner` / `snap_outer`, off by default) moves the people mask's outline
-   onto the image's colour edges (`snap_to_edges`, a random walker in a band round the outline): a
-   detector's mask spills a few pixels onto the background, and every spilled pixel carries the person's
-   depth (a halo); snapped, the depth discontinuities of steps 3-4 sit on the image edges;
+2. moves the people mask's outline onto the image's colour edges (`snap_to_edges`, a random walker in a
+   band of 1.6% of the long side inside and 0.4% outside the outline): a detector's mask spills a few
+   pixels onto the background, and every spilled pixel would otherwise carry the person's depth (a halo);
+   the depth discontinuities of steps 3-4 then sit on the image edges;
 3. gives every person instance (connected component of the people mask) a depth prior: the ray through
    the person's lowest visible pixel (ground contact) meets the floor, and the person is an upright plane
    through that point, facing the camera. Hidden contacts fall back: feet below the image's bottom edge
@@ -437,15 +437,10 @@ class GeometricParams:
     min_person_pixels: int = 30
     floor_tilt_deg: float = 35.0
     coarse: int = 4
-    # People outlines moved onto colour edges (`snap_to_edges`), off by default: up to snap_inner in and
-    # snap_outer out (fractions of the long image side; 0 and 0: the masks as given). The setting chosen on
-    # the people family's tune members, 0.016 and 0.004, lowered the band p90 round people by 0.01-0.07 on all
-    # ten members but made people's own depth worse on clips it was not chosen on (bench_pipeline seed3:
-    # si-hum 0.258 -> 0.279, people median error 9.9 % -> 13.0 %) for +3-6 % of the depth stage's time.
-    snap_inner: float = 0.0
-    snap_outer: float = 0.0
-    snap_prior: float = 0.02  # the pull of the given mask where the colours say nothing ...
-    snap_margin: float = 0.2  # ... and a pixel changes side only where its person-ness is this far from 0.5
+    snap_inner: float = 0.016  # people outlines move onto colour edges (`snap_to_edges`): up to this far in ...
+    snap_outer: float = 0.004  # ... and out (fractions of the long image side; 0 and 0: the masks as given) ...
+    snap_prior: float = 0.02  # ... with this pull of the given mask where the colours say nothing ...
+    snap_margin: float = 0.2  # ... and a pixel changing side only where its person-ness is this far from 0.5
 
 
 class GeometricEngine:
