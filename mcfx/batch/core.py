@@ -123,9 +123,10 @@ class BatchReport:
 
 def memory_estimate_bytes(n_frames: int, width: int, height: int) -> int:
     """Peak memory of one clip's `mcfx depth` at working size (W, H), for a Ray task's resource request:
-    a fixed 600 MB (libraries, models) plus 35 bytes per working pixel and frame (measured: 1.63 GB for
-    200 frames at 512x288)."""
-    return int(600e6 + 35 * n_frames * width * height)
+    a fixed 650 MB (libraries, models, a few frames' maps in flight) plus 3 bytes per working pixel and frame
+    (mostly COLMAP's working set, which grows with the keyframes). Measured at 512x288: 638 MB for 60
+    frames, 837 MB for 600 (benchmarks/bench_scaling.py); 256x144, 24 frames: 642 MB."""
+    return int(650e6 + 3 * n_frames * width * height)
 
 
 class BatchState:
