@@ -333,7 +333,7 @@ def tracks_json(result: PeopleResult) -> dict:
 def load_tracks(ws) -> list[dict] | None:
     """The tracks of a workspace's people/tracks.json, or None when the people stage that wrote it predates
     the file."""
-    path = ws.path / "people" / "tracks.json"
+    path = Path(ws.path) / "people" / "tracks.json"
     if not path.exists():
         return None
     doc = json.loads(path.read_text())
