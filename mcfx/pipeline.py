@@ -571,7 +571,9 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
             temporal_consistency=consistency,
             timings_s={k: round(v, 2) for k, v in progress.timings.items()} | {
                 "total": round(time.perf_counter() - started, 2)},
-            peak_rss_mb=dict(progress.peak_rss_mb) | {"total": round(process_peak_mb() or 0.0, 1)},
+            # (the kernel updates its high-water mark lazily: a stage's reading can top a later one by a page)
+            peak_rss_mb=dict(progress.peak_rss_mb) | {"total": max([round(process_peak_mb() or 0.0, 1),
+                                                                   *progress.peak_rss_mb.values()])},
             exports=written)
         ws.manifest["summary"] = summary.as_dict()
         ws.save_manifest()
