@@ -38,6 +38,7 @@ import numpy as np
 
 from mcfx.errors import McfxError, NoParallaxError
 from mcfx.geometry import Camera, umeyama_similarity
+from mcfx.memory import release_freed_memory
 from mcfx.parallel import available_cores, configured_threads, map_ordered
 from mcfx.progress import Progress
 from mcfx.workspace import frame_stack
@@ -1091,6 +1092,7 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
                 attempt = queue.pop(0)
                 tick.note(attempt.name)
                 res = _run_attempt(scratch, attempt, motion, options)
+                release_freed_memory()  # COLMAP's freed mapping memory back to the OS before the next attempt
                 results.append(res)
                 tried.append(attempt)
                 tick.advance()
