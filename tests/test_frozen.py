@@ -49,3 +49,33 @@ def test_a_frozen_person_seen_in_a_few_frames_is_found_in_all_and_a_walker_is_no
         assert [p.track_id for p in out[t]].count(1) == (1 if t in (0, 12, 25) else 0)
     # without cameras (no parallax stage) nothing changes
     assert extend_frozen_people(tracked, PeopleContext()) == [list(f) for f in tracked]
+
+
+def test_a_frozen_person_lost_and_found_again_under_new_track_ids_is_one_still_person():
+    """Seen in frames 0-4 (track 0) and 20-24 (track 3), never 10 frames apart within one track; a walker
+    seen in frames 0-4 and 20-24 too (tracks 1 and 4) is not joined up, nor one who walks through the
+    frozen person's place in frames 10-29 (track 5)."""
+    cams = [_camera(t) for t in range(N)]
+    depth = [np.full((H, W), Z, np.float32) for _ in range(N)]
+    c_ep = [np.ones((H, W), np.float32) for _ in range(N)]
+    tracked = []
+    for t in range(N):
+        people = []
+        if t < 5 or t >= 20:
+            people.append(Person(mask=_box(30, t), track_id=0 if t < 5 else 3))
+            people.append(Person(mask=np.roll(_box(45, t), t, axis=1), track_id=1 if t < 5 else 4))
+        if t >= 10:  # from the left edge through the frozen person's place, 2 px a frame
+            people.append(Person(mask=np.roll(_box(0, t), 2 * (t - 10), axis=1), track_id=5))
+        tracked.append(people)
+    context = PeopleContext(epipolar_confidence=c_ep, cameras=cams, scene_depth=depth)
+    still = still_people(tracked, context)
+    assert len(still) == 1
+    (track, ref), = still.items()
+    assert {track, *ref.aliases} == {0, 3}
+    out = extend_frozen_people(tracked, context)
+    for t in range(N):
+        mine = [p for p in out[t] if p.track_id == track]
+        assert len(mine) == 1 and (mine[0].mask & _box(30, t)).sum() >= 0.8 * _box(30, t).sum(), t
+        assert not any(p.track_id in (0, 3) and p.track_id != track for p in out[t])
+        assert sum(p.track_id in (1, 4) for p in out[t]) == (1 if t < 5 or t >= 20 else 0)
+        assert sum(p.track_id == 5 for p in out[t]) == (1 if t >= 10 else 0)

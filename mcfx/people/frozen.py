@@ -11,7 +11,7 @@ to the frames where the detector missed it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import cv2
@@ -33,6 +33,9 @@ class FrozenParams:
     min_sightings: int = 3
     min_overlap: float = 0.5  # median IoU of the moved mask with the track's own sightings ...
     check_gap: int = 10  # ... at least this many frames away (a walker barely moves in a few frames)
+    # A track seen only within a few frames has no far sightings of its own: then it must land on another
+    # track's sightings (the same person found again) in two frames, of at most `max_cross_checks` tried.
+    max_cross_checks: int = 12
 
 
 def _median_cep(person: Person, c_ep: np.ndarray | None) -> float:
@@ -61,12 +64,14 @@ class StillPerson:
     frame: int
     person: Person
     depth: np.ndarray
+    aliases: tuple[int, ...] = ()  # other tracks of the same person (the detector lost and found them again)
 
 
 def still_people(tracked: Sequence[Sequence[Person]], context: PeopleContext,
                  params: FrozenParams = FrozenParams()) -> dict[int, StillPerson]:
     """The tracks of `tracked` that stand still (epipolar-consistent, and their reference sighting moved with
-    the cameras lands on their other sightings), by track id. Needs context.epipolar_confidence, cameras and
+    the cameras lands on their other sightings, or for a track without far sightings, on another track's:
+    the same person found again, its alias), by track id. Needs context.epipolar_confidence, cameras and
     scene_depth (else {})."""
     maps, cams, depths = context.epipolar_confidence, context.cameras, context.scene_depth
     if maps is None or cams is None or depths is None:
@@ -117,10 +122,59 @@ def still_people(tracked: Sequence[Sequence[Person]], context: PeopleContext,
                 moved = _moved_mask(ref.mask, depth, cams[t_ref], cams[t])
                 union = np.count_nonzero(moved | p.mask)
                 checks.append(np.count_nonzero(moved & p.mask) / union if union else 0.0)
-        if len(checks) < 2 or np.median(checks) < params.min_overlap:
-            continue
-        still[track] = StillPerson(t_ref, ref, depth)
-    return still
+        aliases: tuple[int, ...] = ()
+        if len(checks) >= 2:
+            if np.median(checks) < params.min_overlap:
+                continue
+        else:
+            aliases = _found_again(tracked, track, ref.mask, depth, t_ref, cams, params)
+            if aliases is None:
+                continue
+        still[track] = StillPerson(t_ref, ref, depth, aliases)
+    return _merged(still, cams, params)
+
+
+def _found_again(tracked: Sequence[Sequence[Person]], track: int, mask: np.ndarray, depth: np.ndarray, t_ref: int,
+                 cams, params: FrozenParams) -> tuple[int, ...] | None:
+    """For a track seen only within a few frames (the detector lost the person, then found them again under
+    another track id): the other tracks on which its reference (frame t_ref), moved with the cameras into
+    frames at least `check_gap` away, lands (IoU >= min_overlap) in at least two frames; None when there
+    are none (not verified)."""
+    far = [t for t in range(len(tracked)) if abs(t - t_ref) >= params.check_gap and cams[t] is not None
+           and any(p.track_id not in (-1, track) for p in tracked[t])]
+    tried: dict[int, int] = {}
+    landed: dict[int, int] = {}
+    for t in far[::max(1, len(far) // params.max_cross_checks)]:
+        moved = _moved_mask(mask, depth, cams[t_ref], cams[t])
+        for p in tracked[t]:
+            if p.track_id in (-1, track):
+                continue
+            other = p.mask
+            union = np.count_nonzero(moved | other)
+            tried[p.track_id] = tried.get(p.track_id, 0) + 1
+            if union and np.count_nonzero(moved & other) / union >= params.min_overlap:
+                landed[p.track_id] = landed.get(p.track_id, 0) + 1
+    # the same person lands on most of that track's sightings; a walker crossing the spot, on a few
+    again = tuple(sorted(k for k, count in landed.items() if count >= 2 and count >= 0.5 * tried[k]))
+    return again or None
+
+
+def _merged(still: dict[int, StillPerson], cams, params: FrozenParams) -> dict[int, StillPerson]:
+    """One entry per person: a still track whose reference, moved into a kept track's reference frame, lands
+    on that one (IoU >= min_overlap) is the same person seen again after the detector lost them, and
+    becomes an alias of the kept track (largest reference first)."""
+    kept: dict[int, StillPerson] = {}
+    for track in sorted(still, key=lambda k: -int(still[k].person.mask.sum())):
+        ref = still[track]
+        for k, other in kept.items():
+            moved = _moved_mask(ref.person.mask, ref.depth, cams[ref.frame], cams[other.frame])
+            union = np.count_nonzero(moved | other.person.mask)
+            if union and np.count_nonzero(moved & other.person.mask) / union >= params.min_overlap:
+                kept[k] = replace(other, aliases=other.aliases + (track,))
+                break
+        else:
+            kept[track] = ref
+    return kept
 
 
 def extend_frozen_people(tracked: Sequence[Sequence[Person]], context: PeopleContext,
@@ -128,12 +182,15 @@ def extend_frozen_people(tracked: Sequence[Sequence[Person]], context: PeopleCon
                          still: dict[int, StillPerson] | None = None) -> list[list[Person]]:
     """Per frame, the people of `tracked` plus, for every track that stands still (`still_people`, or as
     given), its mask moved from its reference sighting into the frames where it was missed (source
-    "<source>+frozen", score 0). Without cameras (context) the tracks come back unchanged."""
-    out = [list(people) for people in tracked]
+    "<source>+frozen", score 0); sightings of its aliases take its track id. Without cameras (context) the
+    tracks come back unchanged."""
     cams = context.cameras
     still = still_people(tracked, context, params) if still is None else still
+    alias_of = {a: track for track, ref in still.items() for a in ref.aliases}
+    out = [[replace(p, track_id=alias_of[p.track_id]) if p.track_id in alias_of else p for p in people]
+           for people in tracked]
     for track, ref in still.items():
-        seen_at = {t for t, people in enumerate(tracked) for p in people if p.track_id == track}
+        seen_at = {t for t, people in enumerate(out) for p in people if p.track_id == track}
         for t in range(len(out)):
             if t in seen_at or cams[t] is None:
                 continue  # where the detector saw them, its mask stands (the moved one is coarser)
