@@ -192,8 +192,13 @@ def test_full_disk_stops_with_one_line_and_resumes_once_there_is_room(tmp_path, 
 # ------------------------------------------------------------------------------ signals
 
 
+def _finished(folder: Path) -> list[Path]:
+    """The frames' files written in full (not an atomic write's hidden ".NAME.XXXX.tmp", which the glob matches)."""
+    return sorted(p for p in folder.glob("*.np*") if not p.name.startswith("."))
+
+
 def _hashes(folder: Path) -> dict[str, str]:
-    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.glob("*.np*"))}
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in _finished(folder)}
 
 
 @pytest.mark.slow
@@ -206,7 +211,7 @@ def test_interrupted_mid_stage_resumes_with_byte_identical_finished_frames(tmp_p
     cmd = [sys.executable, "-m", "mcfx", "depth", str(video), "-o", str(ws), "--quiet", *FAST_DEPTH]
     run = subprocess.Popen(cmd, env=mcfx_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and run.poll() is None and len(list((ws / folder).glob("*.np*"))) < 3:
+    while time.monotonic() < deadline and run.poll() is None and len(_finished(ws / folder)) < 3:
         time.sleep(0.02)
     assert run.poll() is None, "the run ended before it could be interrupted"
     run.send_signal(sig)
