@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -41,7 +42,10 @@ class DepthOptions:
     mattes: str | None = None  # user-supplied person mattes (folder of images or a matte video)
     learned_people: bool = True  # use the learned person detector when installed
     n_sources: int = 3  # source frames fused per reference frame
-    temporal_window: int = 4  # static depth averaged over frames i +- this (0: the engine's depth as it is)
+    # static depth averaged over frames i +- 1, 2, 4, ... this (0: the engine's depth as it is), in
+    # `temporal_passes` passes, each over the one before (`mcfx.engines.temporal.fuse_static_depth`)
+    temporal_window: int = 16
+    temporal_passes: int = 2
     exports: tuple[str, ...] = ()
     max_frames: int | None = None
     force: bool = False
@@ -264,22 +268,24 @@ def parallax_inputs(pp: dict[str, np.ndarray], human: np.ndarray, grow_px: int):
 
 def stage_depth(ws: Workspace, frames, cameras_: Sequence[Camera], people_masks: Sequence[np.ndarray],
                 keypoint_maps: Sequence[np.ndarray], sparse_points_of, engine, engine_params: dict, options: DepthOptions,
-                progress: Progress, batch: int = 4, prepare_frames: int = 24, temporal_window: int = 4,
-                temporal_tolerance: float = 0.1, threads: int = 1) -> None:
+                progress: Progress, batch: int = 4, prepare_frames: int = 24, temporal_window: int = 16,
+                temporal_tolerance: float = 0.15, temporal_passes: int = 2, threads: int = 1) -> None:
     """The depth engine over every frame -> depth_engine/%05d.npy, then temporal fusion of the static scene
-    over frames i +- temporal_window with the poses -> depth/%05d.npy (0: depth/ = the engine's depth).
-    Resumes frame by frame. The engine first sees `prepare_frames` frames spread over the clip to fix its
-    clip-wide estimates. threads: frames fused side by side (the engine has its own `threads`)."""
+    with the poses (`fuse_static_depth`: frames i +- 1, 2, 4, ..., temporal_window; `temporal_passes`
+    passes, each reading the one before) -> depth/%05d.npy (window 0: depth/ = the engine's depth).
+    The engine resumes frame by frame; the fusion, a few seconds a minute of footage, is redone whole when
+    any of its input changed or a frame of its output is missing. The engine first sees `prepare_frames`
+    frames spread over the clip to fix its clip-wide estimates. threads: frames fused side by side (the
+    engine has its own `threads`)."""
     from mcfx.engines.base import FrameInputs
-    from mcfx.engines.temporal import StaticPoints, fuse_static_depth, static_points
-    from mcfx.parallax import ParallaxParams, grow_person_mask
-    from mcfx.parallel import map_ordered
-
-    grow_px = ParallaxParams().human_dilate_px  # the same ring the parallax stage drops around people
+    from mcfx.parallax import ParallaxParams
 
     depends = ["parallax", "people"] if ws.manifest["stages"].get("parallax") else ["people"]
-    params = {**engine_params, "temporal": {"window": temporal_window, "tolerance": temporal_tolerance}}
-    stage = ws.stage("depth", params, depends_on=depends, outputs=["depth_engine", "depth"])
+    passes = temporal_passes if temporal_window > 0 else 0
+    params = {**engine_params, "temporal": {"window": temporal_window, "tolerance": temporal_tolerance,
+                                            "passes": passes, "spread": "powers of two"}}
+    scratch = [f"depth_fusion_pass{k}" for k in range(1, passes)]  # the passes before the last
+    stage = ws.stage("depth", params, depends_on=depends, outputs=["depth_engine", "depth", *scratch])
     if stage.done and not options.force:
         progress.message("depth: cached")
         return
@@ -299,6 +305,7 @@ def stage_depth(ws: Workspace, frames, cameras_: Sequence[Camera], people_masks:
             keypoints_img=keypoint_maps[i], camera=cameras_[i], sparse_points=sparse_points_of(i),
             epipolar_confidence=c_ep, human_parallax_depth=human_pp, index=i)
 
+    grow_px = ParallaxParams().human_dilate_px  # the same ring the parallax stage drops around people
     todo = [i for i in range(ws.n_frames) if not ws.engine_depth_path(i).exists()]
     if todo:
         # Clip-wide estimates (the geometric engine's floor and person height) from frames spread over the
@@ -314,36 +321,61 @@ def stage_depth(ws: Workspace, frames, cameras_: Sequence[Camera], people_masks:
                     raise RuntimeError(f"engine {engine.name} returned invalid depth for frame {frame_inputs.index}")
                 atomic_save_npy(ws.engine_depth_path(frame_inputs.index), depth.astype(np.float32))
                 tick.advance()
-    # A frame's fused depth reads its neighbours: redo it where any of them was (re)computed just now.
-    redo = set(todo)
-    fuse = [i for i in range(ws.n_frames) if not ws.depth_path(i).exists()
-            or any(j in redo for j in range(i - temporal_window, i + temporal_window + 1))]
+    # what fusion must write: every frame when any engine frame was (re)computed just now, else the missing
+    # ones (fusion is deterministic, so the frames kept are what it would give again)
+    write = list(range(ws.n_frames)) if todo else [i for i in range(ws.n_frames) if not ws.depth_path(i).exists()]
+    if write:
+        source = ws.engine_depth_path
+        for k in range(1, passes + 1):
+            last = k == passes
+            target = ws.depth_path if last else (lambda i, d=ws.path / scratch[k - 1]: d / f"{i:05d}.npy")
+            label = "depth: temporal fusion" + ("" if passes == 1 else f" {k}/{passes}")
+            fusion_pass(ws.n_frames, source, target, cameras_, people_masks, grow_px, temporal_window,
+                        temporal_tolerance, progress, label, threads, only=write if last else None)
+            source = target
+        if passes == 0:
+            for i in write:
+                atomic_save_npy(ws.depth_path(i), np.load(ws.engine_depth_path(i), allow_pickle=False))
+    for folder in scratch:
+        shutil.rmtree(ws.path / folder, ignore_errors=True)
+    stage.finish({"engine": engine.name})
+
+
+def fusion_pass(n: int, source, target, cameras_: Sequence[Camera], people_masks: Sequence[np.ndarray],
+                grow_px: int, window: int, tolerance: float, progress: Progress, label: str,
+                threads: int = 1, only: Sequence[int] | None = None) -> None:
+    """One temporal fusion pass over frames 0..n-1 (or the frames `only`): source(i) -> target(i) (paths of
+    .npy depth maps), frames in order, only the frames of the windows in flight held (with their
+    unprojected static points)."""
+    from mcfx.engines.temporal import StaticPoints, fuse_static_depth, fusion_offsets, static_points
+    from mcfx.parallax import grow_person_mask
+    from mcfx.parallel import map_ordered
+
+    reach = max((abs(d) for d in fusion_offsets(window)), default=0)
     depths: dict[int, np.ndarray] = {}
     static: dict[int, np.ndarray] = {}
     points: dict[int, StaticPoints] = {}  # each frame unprojected once for all the windows it is in
 
-    def window_of(i: int) -> range:
-        return range(max(0, i - temporal_window), min(ws.n_frames, i + temporal_window + 1))
-
     def load_window(i: int) -> int:  # in the caller's thread, in frame order: only the windows in flight stay
-        for j in window_of(i):
-            if j not in depths:
-                depths[j] = np.load(ws.engine_depth_path(j), allow_pickle=False)
+        for j in [i + d for d in (0, *fusion_offsets(window))]:
+            if 0 <= j < n and j not in depths:
+                depths[j] = np.load(source(j), allow_pickle=False)
                 static[j] = ~grow_person_mask(people_masks[j], grow_px)
                 points[j] = static_points(depths[j], cameras_[j], static[j])
         return i
 
     def fuse_one(i: int) -> np.ndarray:
-        return fuse_static_depth(i, depths, cameras_, static, temporal_window, temporal_tolerance, points)
+        return fuse_static_depth(i, depths, cameras_, static, window, tolerance, points)
 
-    with progress.stage("depth: temporal fusion", total=len(fuse)) as tick:
-        for i, fused in zip(fuse, map_ordered(fuse_one, (load_window(i) for i in fuse), threads)):
-            atomic_save_npy(ws.depth_path(i), fused)
-            # frames before this window are needed by no later frame (fuse is in order)
-            for j in [j for j in depths if j < i - temporal_window]:
+    frames = sorted(only) if only is not None else range(n)
+    Path(target(0)).parent.mkdir(parents=True, exist_ok=True)
+    with progress.stage(label, total=len(frames)) as tick:
+        for i, fused in zip(frames, map_ordered(fuse_one, (load_window(i) for i in frames), threads)):
+            atomic_save_npy(target(i), fused)
+            # frames before this window are needed by no later frame (frames go in order)
+            for j in [j for j in depths if j < i - reach]:
                 del depths[j], static[j], points[j]
             tick.advance()
-    stage.finish({"engine": engine.name})
 
 
 def stage_exports(ws: Workspace, kinds: Sequence[str], progress: Progress) -> dict[str, str]:
@@ -552,7 +584,8 @@ def run_depth(clip: str | Path, out: str | Path | None = None, options: DepthOpt
         # without translation the static scene's depth is not measured: nothing to fuse over time
         with progress.timed("depth"):
             stage_depth(ws, frames, cams, people, keypoints, sparse_of, engine, engine_params, options, progress,
-                        temporal_window=options.temporal_window if have_parallax else 0, threads=threads)
+                        temporal_window=options.temporal_window if have_parallax else 0,
+                        temporal_passes=options.temporal_passes, threads=threads)
         engine_name = engine_params["engine"] + (f"-inc{engine_params['channels']}"
                                                  if engine_params["engine"] == "mannequin" else "")
         if engine_name == "layered":

@@ -79,3 +79,45 @@ def test_reproject_pixels_matches_the_whole_frame_projection():
     u, v, z = reproject_pixels(depth, ys, xs, a, b)
     uv, z_ref = project(transform_points(relative_pose(a, b), backproject(depth, K)[ys, xs]), K)
     assert np.allclose(z, z_ref) and np.array_equal(u, np.round(uv[:, 0])) and np.array_equal(v, np.round(uv[:, 1]))
+
+
+def test_fusion_offsets_spread_by_powers_of_two():
+    from mcfx.engines.temporal import fusion_offsets
+
+    assert fusion_offsets(16) == (-16, -8, -4, -2, -1, 1, 2, 4, 8, 16)
+    assert fusion_offsets(6) == (-6, -4, -2, -1, 1, 2, 4, 6)
+    assert fusion_offsets(0) == ()
+
+
+def test_two_spread_passes_make_frames_ten_apart_agree(small_synth_clip, tmp_path):
+    """Per-frame depth errors that are smooth over the image (a scale and a tilt differing frame to frame,
+    as the completion of sparse parallax makes them): the pipeline's two passes over frames +-1..16 leave
+    frames 10 apart agreeing far better than one pass over +-4, and closer to the true depth."""
+    from mcfx.pipeline import fusion_pass
+    from mcfx.progress import Progress
+
+    clip = small_synth_clip
+    n, (h, w) = clip.n_frames, clip.depth.shape[1:]
+    rng = np.random.default_rng(1)
+    v, u = np.mgrid[0:h, 0:w] / max(h, w)
+    people = [clip.person_ids[i] > 0 for i in range(n)]
+    for i in range(n):
+        a, b, c = rng.normal(0, 0.04, 3)
+        np.save(tmp_path / f"engine{i:05d}.npy", (clip.depth[i] * np.exp(a + b * u + c * v)).astype(np.float32))
+
+    def run(window, passes):
+        source = lambda i: tmp_path / f"engine{i:05d}.npy"  # noqa: E731
+        for k in range(passes):
+            target = lambda i, k=k, window=window: tmp_path / f"w{window}p{k}" / f"{i:05d}.npy"  # noqa: E731
+            fusion_pass(n, source, target, clip.cameras, people, 3, window, 0.15, Progress(quiet=True), "fusion")
+            source = target
+        return [np.load(source(i)) for i in range(n)]
+
+    static = [~p for p in people]
+    engine = [np.load(tmp_path / f"engine{i:05d}.npy") for i in range(n)]
+    one, two = run(4, 1), run(16, 2)
+    ten = lambda d: temporal_consistency(d, clip.cameras, static, gap=10)  # noqa: E731
+    error = lambda d: np.median(np.concatenate([np.abs(np.log(d[i] / clip.depth[i]))[static[i]]  # noqa: E731
+                                                for i in range(n)]))
+    assert ten(two) < 0.5 * ten(one) < 0.5 * ten(engine)
+    assert error(two) < error(one) < error(engine)

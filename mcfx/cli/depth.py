@@ -23,8 +23,9 @@ from mcfx.cli.common import (clip_argument, emit, fps_option, lens_options, make
 @click.option("--no-learned-people", is_flag=True, help="Do not run the learned person detector.")
 @click.option("--sources", "n_sources", type=click.IntRange(1, 10), default=3, show_default=True,
               help="Source frames fused per frame for depth from parallax.")
-@click.option("--temporal-window", type=click.IntRange(0, 30), default=4, show_default=True,
-              help="Average the static scene's depth over frames i-N..i+N with the camera poses (0: off).")
+@click.option("--temporal-window", type=click.IntRange(0, 64), default=16, show_default=True,
+              help="Average the static scene's depth with frames 1, 2, 4, ..., N before and after, with the "
+                   "camera poses, in two passes (0: off).")
 @click.option("--long-side", type=click.IntRange(64, 4096), default=512, show_default=True,
               help="Working resolution (long side, rounded to multiples of 16).")
 @click.option("--max-frames", type=click.IntRange(2), default=None, help="Only the first N frames.")

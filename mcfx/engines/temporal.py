@@ -92,8 +92,9 @@ def temporal_consistency(
 
 @dataclass(frozen=True)
 class StaticPoints:
-    """A frame's static pixels as points in its own camera (x, y, z (M,) float64 each): made once per frame
-    and splatted into every frame of the fusion window it belongs to (8 with the default window)."""
+    """A frame's static pixels as points in its own camera (x, y, z (M,) float32 each): made once per frame
+    and splatted into every frame of the fusion window it belongs to (float32: a window of 33 frames holds
+    them all)."""
 
     x: np.ndarray
     y: np.ndarray
@@ -105,7 +106,17 @@ def static_points(depth: np.ndarray, camera: Camera, static: np.ndarray) -> Stat
     ys, xs = np.nonzero(static & np.isfinite(depth) & (depth > 0))
     d = depth[ys, xs].astype(np.float64)
     K = camera.K
-    return StaticPoints((xs - K[0, 2]) / K[0, 0] * d, (ys - K[1, 2]) / K[1, 1] * d, d)
+    return StaticPoints(((xs - K[0, 2]) / K[0, 0] * d).astype(np.float32),
+                        ((ys - K[1, 2]) / K[1, 1] * d).astype(np.float32), d.astype(np.float32))
+
+
+def fusion_offsets(window: int) -> tuple[int, ...]:
+    """The neighbours a frame is fused with: frames 1, 2, 4, ... and `window` frames away on either side.
+    Spread like this, ten neighbours reach 16 frames: depth agrees with frames well beyond the next few,
+    which eight consecutive neighbours (+-4) did not give (`fuse_static_depth`)."""
+    steps = sorted({2 ** k for k in range(max(window, 1).bit_length()) if 2 ** k <= window} | {window}) \
+        if window > 0 else []
+    return tuple(sorted([-d for d in steps] + steps))
 
 
 def splat_points(points: StaticPoints, camera_j: Camera, camera_i: Camera, shape: tuple[int, int]) -> np.ndarray:
@@ -135,23 +146,25 @@ def fuse_static_depth(
     depths: Mapping[int, np.ndarray],
     cameras: Sequence[Camera],
     static_masks: Mapping[int, np.ndarray],
-    window: int = 4,
-    tolerance: float = 0.1,
+    window: int = 16,
+    tolerance: float = 0.15,
     points: Mapping[int, StaticPoints] | None = None,
 ) -> np.ndarray:
-    """Frame `index`'s depth (H, W) float32 with its static pixels averaged over frames index +- window.
+    """Frame `index`'s depth (H, W) float32 with its static pixels averaged over its neighbours
+    index + `fusion_offsets(window)`.
 
-    depths, static_masks: frame -> (H, W) array for (at least) the frames of the window; cameras: every
-    frame's camera. A neighbour's point counts where its log depth is within `tolerance` of the frame's
-    own; the frame's own value always counts, so a pixel no neighbour confirms keeps it. Pixels outside
-    static_masks[index] (people) are returned unchanged. points: frame -> its `static_points`, where the caller
-    keeps them for the frames of several windows (else they are made here for each use).
+    depths, static_masks: frame -> (H, W) array for (at least) those frames (missing ones are skipped);
+    cameras: every frame's camera. A neighbour's point counts where its log depth is within `tolerance` of
+    the frame's own; the frame's own value always counts, so a pixel no neighbour confirms keeps it. Pixels
+    outside static_masks[index] (people) are returned unchanged. points: frame -> its `static_points`, where
+    the caller keeps them for the frames of several windows (else they are made here for each use).
+    A second pass over the first pass's output (`DepthOptions.temporal_passes`) spreads agreement further.
     """
     own = depths[index].astype(np.float64)
     log_own = np.log(own)
     total, count = log_own.copy(), np.ones(own.shape)
-    for j in range(index - window, index + window + 1):
-        if j == index or j not in depths:
+    for j in (index + d for d in fusion_offsets(window)):
+        if j not in depths:
             continue
         pts = points[j] if points is not None and j in points else \
             static_points(depths[j], cameras[j], static_masks[j])
