@@ -92,13 +92,11 @@ def temporal_consistency(
 
 @dataclass(frozen=True)
 class StaticPoints:
-    """A frame's static pixels as points in its own camera (x, y, z (M,) float32 each): made once per frame
-    and splatted into every frame of the fusion window it belongs to (float32: a window of 33 frames holds
-    them all)."""
+    """A frame's static pixels as points in its own camera: xyz (3, M) float32, made once per frame and
+    splatted into every frame of the fusion window it belongs to (float32: a window of 33 frames holds
+    them all, and one single-precision matrix product moves them)."""
 
-    x: np.ndarray
-    y: np.ndarray
-    z: np.ndarray
+    xyz: np.ndarray
 
 
 def static_points(depth: np.ndarray, camera: Camera, static: np.ndarray) -> StaticPoints:
@@ -106,8 +104,7 @@ def static_points(depth: np.ndarray, camera: Camera, static: np.ndarray) -> Stat
     ys, xs = np.nonzero(static & np.isfinite(depth) & (depth > 0))
     d = depth[ys, xs].astype(np.float64)
     K = camera.K
-    return StaticPoints(((xs - K[0, 2]) / K[0, 0] * d).astype(np.float32),
-                        ((ys - K[1, 2]) / K[1, 1] * d).astype(np.float32), d.astype(np.float32))
+    return StaticPoints(np.stack([(xs - K[0, 2]) / K[0, 0] * d, (ys - K[1, 2]) / K[1, 1] * d, d]).astype(np.float32))
 
 
 def fusion_offsets(window: int) -> tuple[int, ...]:
@@ -120,18 +117,19 @@ def fusion_offsets(window: int) -> tuple[int, ...]:
 
 
 def splat_points(points: StaticPoints, camera_j: Camera, camera_i: Camera, shape: tuple[int, int]) -> np.ndarray:
-    """Frame j's static points seen from camera i: (H, W) z-depth in i (nearest point per pixel), inf where
-    no point lands."""
+    """Frame j's static points seen from camera i: (H, W) float32 z-depth in i (nearest point per pixel), inf
+    where no point lands."""
     h, w = shape
     T = relative_pose(camera_j, camera_i)
-    X, Y, Z = (T[k, 0] * points.x + T[k, 1] * points.y + T[k, 2] * points.z + T[k, 3] for k in range(3))
+    X, Y, Z = T[:3, :3].astype(np.float32) @ points.xyz + T[:3, 3:].astype(np.float32)
     K = camera_i.K
-    safe_z = np.where(np.abs(Z) > 1e-12, Z, 1e-12)
-    u = np.round(K[0, 0] * X / safe_z + K[0, 2]).astype(np.int64)
-    v = np.round(K[1, 1] * Y / safe_z + K[1, 2]).astype(np.int64)
-    ok = (Z > 1e-9) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
-    out = np.full(h * w, np.inf)
-    np.minimum.at(out, v[ok] * w + u[ok], Z[ok])  # the nearest point per pixel is what camera i sees
+    ok = Z > 1e-9
+    X, Y, Z = X[ok], Y[ok], Z[ok]
+    u = np.rint(K[0, 0] * X / Z + K[0, 2]).astype(np.int64)
+    v = np.rint(K[1, 1] * Y / Z + K[1, 2]).astype(np.int64)
+    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    out = np.full(h * w, np.inf, np.float32)
+    np.minimum.at(out, v[inside] * w + u[inside], Z[inside])  # the nearest point per pixel is what camera i sees
     return out.reshape(h, w)
 
 
@@ -160,19 +158,20 @@ def fuse_static_depth(
     the caller keeps them for the frames of several windows (else they are made here for each use).
     A second pass over the first pass's output (`DepthOptions.temporal_passes`) spreads agreement further.
     """
-    own = depths[index].astype(np.float64)
+    own = depths[index].astype(np.float32)
     log_own = np.log(own)
-    total, count = log_own.copy(), np.ones(own.shape)
+    total, count = log_own.copy(), np.ones(own.shape, np.float32)
     for j in (index + d for d in fusion_offsets(window)):
         if j not in depths:
             continue
         pts = points[j] if points is not None and j in points else \
             static_points(depths[j], cameras[j], static_masks[j])
         z = splat_points(pts, cameras[j], cameras[index], own.shape)
-        seen = np.isfinite(z)
-        log_z = np.log(np.where(seen, z, 1.0))
-        agree = seen & (np.abs(log_z - log_own) <= tolerance)
-        total += np.where(agree, log_z, 0.0)
-        count += agree
+        seen = np.flatnonzero(np.isfinite(z))  # the pixels a point landed on
+        log_z = np.log(z.ravel()[seen])
+        agree = np.abs(log_z - log_own.ravel()[seen]) <= tolerance
+        at = seen[agree]
+        total.ravel()[at] += log_z[agree]
+        count.ravel()[at] += 1
     fused = np.where(static_masks[index], np.exp(total / count), own)
     return fused.astype(np.float32)
