@@ -273,8 +273,9 @@ def stage_depth(ws: Workspace, frames, cameras_: Sequence[Camera], people_masks:
     """The depth engine over every frame -> depth_engine/%05d.npy, then temporal fusion of the static scene
     with the poses (`fuse_static_depth`: frames i +- 1, 2, 4, ..., temporal_window; `temporal_passes`
     passes, each reading the one before) -> depth/%05d.npy (window 0: depth/ = the engine's depth).
-    The engine resumes frame by frame; the fusion, a few seconds a minute of footage, is redone whole when
-    any of its input changed or a frame of its output is missing. The engine first sees `prepare_frames`
+    The engine resumes frame by frame. Fusion (a few seconds a minute of footage) rewrites every frame when
+    an engine frame was (re)computed, else only the missing frames of depth/ (the passes before the last
+    are recomputed for them). The engine first sees `prepare_frames`
     frames spread over the clip to fix its clip-wide estimates. threads: frames fused side by side (the
     engine has its own `threads`)."""
     from mcfx.engines.base import FrameInputs

@@ -133,12 +133,6 @@ def splat_points(points: StaticPoints, camera_j: Camera, camera_i: Camera, shape
     return out.reshape(h, w)
 
 
-def splat_depth(depth_j: np.ndarray, camera_j: Camera, camera_i: Camera, static_j: np.ndarray) -> np.ndarray:
-    """Frame j's static points seen from camera i: (H, W) z-depth in i (nearest point per pixel), inf where
-    no point lands. depth_j, static_j: (H, W) of frame j; both frames share the image size."""
-    return splat_points(static_points(depth_j, camera_j, static_j), camera_j, camera_i, depth_j.shape)
-
-
 def fuse_static_depth(
     index: int,
     depths: Mapping[int, np.ndarray],
