@@ -20,6 +20,7 @@ frames that did not register — never a silently wrong solve.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import logging
@@ -54,8 +55,9 @@ PRIOR_FOV_DEG = 60.0                # the paper's prior for a lens nothing else 
 # Chosen on the generated family (docs/cameras.md): refits whose profile rose >= 2.7 % were within 9 % of the
 # true focal (most within 3 %); profiles flatter than 0.6 % (pure sideways travel without rotation) had drifted
 # 22-62 % away, where the 60 deg prior was 22-31 % off.
+MATCH_PAIRS_PER_CALL = 64  # frame pairs per COLMAP matching call (its memory grows with the pairs of a call)
 MIN_ROTATION_MATCHES = 30          # matches a wide-gap pair needs to count in the rotation test
-SOLVER_VERSION = 9  # bump when the solve changes its results (invalidates cached cameras)
+SOLVER_VERSION = 10  # bump when the solve changes its results (invalidates cached cameras)
 CAMERAS_JSON, SPARSE_NPZ = "cameras.json", "sparse.npz"
 # Grades of a delivered solve, best first. "focal uncertain": the poses are consistent but the footage does
 # not pin the focal length (depth relief scales with it); "low parallax": the camera translates little
@@ -136,6 +138,8 @@ class SolveOptions:
     focal_px: float | None = None         # a known focal length (working-resolution px): held fixed, not solved
     mask_dilate_px: int = 4               # grow person masks so features on their outline are dropped
     abs_pose_max_error_px: float = 4.0
+    max_window_keyframes: int = 64        # a longer keyframe list is mapped in windows of this many keyframes
+    window_overlap_keyframes: int = 16    # ... each continuing from the previous window's last 16
     num_threads: int = field(default_factory=configured_threads)  # -1: all cores (MCFX_THREADS limits it)
     seed: int = 0
 
@@ -179,6 +183,7 @@ class AttemptReport:
     # 0.7 x and 1.4 x of it (`_focal_profile`): nearly equal errors = the footage does not pin the focal
     model_error_px: float = float("nan")
     focal_profile_px: tuple[float, float] = (float("nan"), float("nan"))
+    n_windows: int = 1  # keyframe windows mapped one after the other (`keyframe_windows`; 1 = one model)
 
     @property
     def passed(self) -> bool:
@@ -490,7 +495,7 @@ class _Scratch:
             ids = {im.name: im.image_id for im in db.read_all_images()}  # ids differ between databases
             self._image_ids[feat] = ids
             for i in missing:
-                self._keypoints[(feat, i)] = db.read_keypoints(ids[_name(i)])[:, :2].astype(np.float64)
+                self._keypoints[(feat, i)] = db.read_keypoints(ids[_name(i)])[:, :2].astype(np.float32)
         finally:
             db.close()
         have.update(missing)
@@ -500,7 +505,7 @@ class _Scratch:
     def keypoints(self, feat: tuple[int, bool], i: int) -> np.ndarray:
         """(K, 2) keypoint pixel positions of frame i (COLMAP: pixel centre at +0.5)."""
         self.db(feat, [i])
-        return self._keypoints[(feat, i)]
+        return self._keypoints[(feat, i)].astype(np.float64)  # held as COLMAP stores them (float32)
 
     def match(self, feat: tuple[int, bool], pairs: list[tuple[int, int]]) -> None:
         """Match and geometrically verify the given frame pairs (skips pairs already matched)."""
@@ -510,7 +515,6 @@ class _Scratch:
         if not todo:
             return
         pair_file = self.root / "pairs.txt"
-        pair_file.write_text("".join(f"{_name(a)} {_name(b)}\n" for a, b in todo))
         mo = pc.FeatureMatchingOptions()
         mo.num_threads = self.options.num_threads
         mo.use_gpu = False
@@ -518,9 +522,14 @@ class _Scratch:
         po.match_list_path = pair_file
         vo = pc.TwoViewGeometryOptions()
         vo.ransac.random_seed = self.options.seed  # reproducible verification (default: random)
-        with self.quiet():
-            pc.match_image_pairs(path, matching_options=mo, pairing_options=po, verification_options=vo,
-                                 device=self.device())
+        # COLMAP holds the features of every image of one call until it returns (+165 MB for the 599
+        # consecutive pairs of a 600-frame clip): a few dozen pairs per call keep that bounded
+        for start in range(0, len(todo), MATCH_PAIRS_PER_CALL):
+            pair_file.write_text("".join(f"{_name(a)} {_name(b)}\n" for a, b in todo[start:start + MATCH_PAIRS_PER_CALL]))
+            with self.quiet():
+                pc.match_image_pairs(path, matching_options=mo, pairing_options=po, verification_options=vo,
+                                     device=self.device())
+            release_freed_memory()
         self._matched[feat].update(todo)
         self._read_verified(feat, todo)  # one database session for all of them (an open costs ~1 ms)
 
@@ -532,9 +541,9 @@ class _Scratch:
                 lo, hi = min(a, b), max(a, b)
                 try:
                     geom = db.read_two_view_geometry(ids[_name(lo)], ids[_name(hi)])
-                    m = np.asarray(geom.inlier_matches, dtype=np.int64).reshape(-1, 2)
+                    m = np.asarray(geom.inlier_matches, dtype=np.int32).reshape(-1, 2)
                 except Exception:  # pair without a verified geometry
-                    m = np.zeros((0, 2), np.int64)
+                    m = np.zeros((0, 2), np.int32)
                 self._matches[(feat, lo, hi)] = m
                 self._matches[(feat, hi, lo)] = m[:, ::-1]
         finally:
@@ -700,8 +709,9 @@ class _Result:
     K: np.ndarray | None = None
     poses: dict[int, np.ndarray] = field(default_factory=dict)       # frame -> world_to_cam (4,4)
     obs: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)  # frame -> (pid, xy)
-    points: dict[int, np.ndarray] = field(default_factory=dict)      # pid -> xyz
-    colors: dict[int, np.ndarray] = field(default_factory=dict)
+    # points indexed by pid (rows of ids no model used are NaN): arrays, not a dict of 100k small arrays
+    points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    colors: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.uint8))
 
 
 def _mapper_options(attempt: Attempt, options: SolveOptions, n_keyframes: int):
@@ -723,6 +733,136 @@ def _mapper_options(attempt: Attempt, options: SolveOptions, n_keyframes: int):
     return opts
 
 
+def keyframe_windows(keys: list[int], max_keyframes: int, overlap: int) -> list[list[int]]:
+    """Keyframes split into windows of at most `max_keyframes`, each sharing its first `overlap` keyframes
+    with the window before (one window when they all fit). Each window is mapped as its own model, so
+    the solve's memory and its time per keyframe stay bounded however long the clip is."""
+    k = len(keys)
+    if k <= max_keyframes:
+        return [list(keys)]
+    m = math.ceil((k - overlap) / (max_keyframes - overlap))
+    starts = [round(j * (k - overlap) / m) for j in range(m)]
+    ends = [starts[j + 1] + overlap for j in range(m - 1)] + [k]
+    return [list(keys[a:b]) for a, b in zip(starts, ends)]
+
+
+def _map_keyframes(scratch: _Scratch, oc: tuple[int, bool], keys: list[int], opts, options: SolveOptions,
+                   out: Path, carried: Path | None = None) -> tuple[object | None, int]:
+    """Incremental mapping of these keyframes (continuing the model in `carried`, when given). Returns the
+    largest usable model (or None) and the number of models COLMAP made."""
+    pycolmap = import_pycolmap()
+
+    opts.image_names = [_name(k) for k in keys]
+    extra = {} if carried is None else {"input_path": carried}
+
+    def run():
+        shutil.rmtree(out, ignore_errors=True)
+        out.mkdir(parents=True)
+        pycolmap.set_random_seed(options.seed)
+        with scratch.quiet():
+            return pycolmap.incremental_mapping(scratch.db(oc), scratch.images, out, options=opts, **extra)
+
+    def usable(ms: dict) -> dict:
+        return {k: r for k, r in ms.items() if r.num_reg_images() >= 2 and r.num_points3D() >= 10}
+
+    models = run()
+    if carried is None and not usable(models) and options.low_parallax_init_angle_deg < opts.mapper.init_min_tri_angle:
+        # COLMAP starts a model only from two views whose rays meet at >= 16 deg (halved once when that
+        # fails); a camera that travels 0.3 m past a room 4-7 m deep never gets there.
+        opts.mapper.init_min_tri_angle = options.low_parallax_init_angle_deg
+        models = run()
+    n_models = len(models)
+    models = usable(models)
+    return (max(models.values(), key=lambda r: r.num_reg_images()) if models else None), n_models
+
+
+def _carry_overlap(rec, overlap: list[int], folder: Path) -> Path:
+    """The model with only the overlap keyframes still posed, written to `folder` for the next window's
+    mapping to continue from (points seen only by the dropped keyframes go with them)."""
+    carry = import_pycolmap().Reconstruction(rec)
+    keep = {_name(k) for k in overlap}
+    for image in list(carry.images.values()):
+        if image.has_pose and image.name not in keep:
+            carry.deregister_frame(image.frame_id)
+    shutil.rmtree(folder, ignore_errors=True)
+    folder.mkdir(parents=True)
+    carry.write(folder)
+    return folder
+
+
+def _model_poses(rec) -> dict[int, np.ndarray]:
+    """frame -> world_to_cam (4, 4) of the model's posed images."""
+    poses = {}
+    for image in rec.images.values():
+        if image.has_pose:
+            T = np.eye(4)
+            T[:3, :4] = image.cam_from_world().matrix()
+            poses[int(image.name.split(".")[0])] = T
+    return poses
+
+
+def _overlap_similarity(chain: dict[int, np.ndarray], local: dict[int, np.ndarray],
+                        frames: list[int]) -> tuple[float, np.ndarray, np.ndarray] | None:
+    """Similarity (s, R, t), X_chain = s R X_local + t, that puts a window's model onto the poses already
+    solved, from the keyframes both hold: R from their camera rotations (a camera path is nearly a line,
+    whose roll about itself its centres alone leave loose), s and t from their centres given R."""
+    common = [i for i in frames if i in chain and i in local]
+    if len(common) < 3:
+        return None
+    U, _, Vt = np.linalg.svd(sum(chain[i][:3, :3].T @ local[i][:3, :3] for i in common))
+    R = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+    cc = np.array([_center(chain[i]) for i in common])
+    cl = np.array([_center(local[i]) for i in common]) @ R.T
+    dc, dl = cc - cc.mean(axis=0), cl - cl.mean(axis=0)
+    spread = float((dl ** 2).sum())
+    if spread <= 0:
+        return None
+    s = float((dc * dl).sum()) / spread
+    if not s > 0:
+        return None
+    return s, R, cc.mean(axis=0) - s * cl.mean(axis=0)
+
+
+def _collect_model(rec, res: _Result, model_frames: dict[int, np.ndarray], options: SolveOptions,
+                   errors: list[np.ndarray], sim: tuple[float, np.ndarray, np.ndarray] | None = None) -> None:
+    """Add a (window's) model to the attempt's result: the poses of keyframes not posed yet, its points
+    under ids of their own (each frame's observations refer to the points of the model that posed it),
+    and each new frame's per-keypoint point id for registering the frames around it. `sim` moves the
+    model onto the poses already solved (`_overlap_similarity`)."""
+    offset = len(res.points)
+    s, R, t = sim if sim is not None else (1.0, np.eye(3), np.zeros(3))
+    K = res.K
+    ids = np.fromiter(rec.points3D.keys(), dtype=np.int64, count=rec.num_points3D())
+    xyz = np.full((int(ids.max(initial=-1)) + 1, 3), np.nan)
+    rgb = np.zeros((len(xyz), 3), np.uint8)
+    for pid, p in rec.points3D.items():
+        xyz[pid] = p.xyz
+        rgb[pid] = p.color
+    res.points = np.concatenate([res.points, s * xyz @ R.T + t])
+    res.colors = np.concatenate([res.colors, rgb])
+    for image in rec.images.values():
+        i = int(image.name.split(".")[0])
+        if not image.has_pose or i in res.poses:
+            continue
+        pids = np.array([p.point3D_id for p in image.points2D], dtype=np.uint64)
+        have = pids != INVALID_ID
+        pids[have] += np.uint64(offset)
+        model_frames[i] = pids
+        T = np.eye(4)
+        T[:3, :4] = image.cam_from_world().matrix()
+        if sim is not None:
+            Rc = T[:3, :3] @ R.T
+            T[:3, :3], T[:3, 3] = Rc, s * T[:3, 3] - Rc @ t
+        idx = np.flatnonzero(have)
+        xy = np.array([image.points2D[j].xy for j in idx], dtype=np.float64).reshape(-1, 2) - 0.5
+        pid = pids[have].astype(np.int64)
+        e = _reprojection_errors(K, T, res.points[pid], xy)
+        keep = e <= options.abs_pose_max_error_px  # observations the pinhole refit cannot explain are outliers
+        res.poses[i] = T
+        res.obs[i] = (pid[keep], xy[keep])
+        errors.append(e[keep])
+
+
 def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, options: SolveOptions) -> _Result:
     pycolmap = import_pycolmap()
 
@@ -730,47 +870,29 @@ def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, opt
     n, w, h = scratch.n, scratch.w, scratch.h
     oc = (attempt.first_octave, attempt.use_masks and scratch.mask_dir is not None)
     keys = select_keyframes(motion_px, attempt.keyframe_motion_px, attempt.max_keyframe_gap)
-    kpairs = keyframe_pairs(keys, attempt.keyframe_neighbours, attempt.quadratic_pairs)
-    scratch.match(oc, kpairs)
+    windows = keyframe_windows(keys, options.max_window_keyframes, options.window_overlap_keyframes)
+    scratch.match(oc, sorted({pair for window in windows
+                              for pair in keyframe_pairs(window, attempt.keyframe_neighbours, attempt.quadratic_pairs)}))
     known = options.focal_px is not None
     scratch.set_focal(oc, options.focal_px if known else attempt.focal_factor * max(w, h), known=known)
 
-    opts = _mapper_options(attempt, options, len(keys))
-    opts.image_names = [_name(k) for k in keys]
-    out = scratch.root / f"sparse_{attempt.name}"
-    out.mkdir(exist_ok=True)
-    pycolmap.set_random_seed(options.seed)
-    with scratch.quiet():
-        models = pycolmap.incremental_mapping(scratch.db(oc), scratch.images, out, options=opts)
-
-    def usable(ms: dict) -> dict:
-        return {k: r for k, r in ms.items() if r.num_reg_images() >= 2 and r.num_points3D() >= 10}
-
-    if not usable(models) and options.low_parallax_init_angle_deg < opts.mapper.init_min_tri_angle:
-        # COLMAP starts a model only from two views whose rays meet at >= 16 deg (halved once when that
-        # fails); a camera that travels 0.3 m past a room 4-7 m deep never gets there.
-        opts.mapper.init_min_tri_angle = options.low_parallax_init_angle_deg
-        shutil.rmtree(out, ignore_errors=True)
-        out.mkdir()
-        pycolmap.set_random_seed(options.seed)
-        with scratch.quiet():
-            models = pycolmap.incremental_mapping(scratch.db(oc), scratch.images, out, options=opts)
+    opts = _mapper_options(attempt, options, len(windows[0]))
+    work = scratch.root / f"sparse_{attempt.name}"
+    rec, n_models = _map_keyframes(scratch, oc, windows[0], opts, options, work / "window0")
 
     def report(**kw) -> AttemptReport:
-        base = dict(name=attempt.name, n_keyframes=len(keys), n_models=len(models), n_registered=0,
+        base = dict(name=attempt.name, n_keyframes=len(keys), n_models=n_models, n_registered=0,
                     focal=float("nan"), focal_radial=float("nan"), k1=float("nan"), median_tri_angle_deg=float("nan"),
                     mean_reprojection_error_px=float("nan"), min_points_per_frame=0,
-                    seconds=time.perf_counter() - t0, failed=("no model",))
+                    seconds=time.perf_counter() - t0, failed=("no model",), n_windows=len(windows))
         base.update(kw)
         return AttemptReport(**base)
 
-    models = usable(models)
-    if not models:
+    if rec is None:
         return _Result(report())
-    rec = max(models.values(), key=lambda r: r.num_reg_images())
     cam = next(iter(rec.cameras.values()))
     focal_radial, k1 = float(cam.params[0]), float(cam.params[3])
-    tri = _median_triangulation_angle(rec)
+    angles = [_triangulation_angles(rec)]
 
     # Downstream uses a pinhole K: refit the model with k1 fixed at 0 (focal and poses re-adjusted).
     cam.params = np.array([focal_radial, cam.params[1], cam.params[2], 0.0])
@@ -783,7 +905,7 @@ def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, opt
     ba.ceres.solver_options.num_threads = options.num_threads
     with scratch.quiet():
         pycolmap.bundle_adjustment(rec, ba)
-    cam = rec.cameras[cam.camera_id]
+    cam = copy.copy(rec.cameras[cam.camera_id])  # a copy: it outlives this window's model
     f = float(cam.params[0])
     model_error = _median_point_error(rec)
     profile = (float("nan"), float("nan"))
@@ -795,28 +917,25 @@ def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, opt
 
     res = _Result(report(), K=K)
     errors: list[np.ndarray] = []
-    model_frames: dict[int, np.ndarray] = {}  # frame -> per-keypoint point3D id (INVALID_ID if none)
-    for image in rec.images.values():
-        if not image.has_pose:
-            continue
-        i = int(image.name.split(".")[0])
-        pids = np.array([p.point3D_id for p in image.points2D], dtype=np.uint64)
-        model_frames[i] = pids
-        T = np.eye(4)
-        T[:3, :4] = image.cam_from_world().matrix()
-        res.poses[i] = T
-        have = pids != INVALID_ID
-        idx = np.flatnonzero(have)
-        xy = np.array([image.points2D[j].xy for j in idx], dtype=np.float64).reshape(-1, 2) - 0.5
-        res.obs[i] = (pids[have].astype(np.int64), xy)
-    for pid, p in rec.points3D.items():
-        res.points[int(pid)] = np.asarray(p.xyz, dtype=np.float64)
-        res.colors[int(pid)] = np.asarray(p.color, dtype=np.uint8)
-    for i, (pid, xy) in list(res.obs.items()):
-        e = _reprojection_errors(K, res.poses[i], np.array([res.points[p] for p in pid]).reshape(-1, 3), xy)
-        keep = e <= options.abs_pose_max_error_px  # observations the pinhole refit cannot explain are outliers
-        res.obs[i] = (pid[keep], xy[keep])
-        errors.append(e[keep])
+    model_frames: dict[int, np.ndarray] = {}  # frame -> per-keypoint point id (INVALID_ID if none)
+    _collect_model(rec, res, model_frames, options, errors)
+    # Later windows continue from the previous window's overlap keyframes with the pinhole camera the first
+    # window fitted held fixed (one lens for the clip), and are put onto the poses already solved.
+    cont = _mapper_options(dataclasses.replace(attempt, refine_k1=False, map_focal=False), options, 3)
+    for j, (before, window) in enumerate(zip(windows, windows[1:]), start=1):
+        overlap = sorted(set(window) & set(before))
+        carried = _carry_overlap(rec, overlap, work / f"carry{j}")
+        rec, _ = _map_keyframes(scratch, oc, window, cont, options, work / f"window{j}", carried=carried)
+        sim = None if rec is None else _overlap_similarity(res.poses, _model_poses(rec), overlap)
+        if sim is None:
+            break  # the frames after this window stay unregistered: the coverage check says so
+        angles.append(_triangulation_angles(rec))
+        _collect_model(rec, res, model_frames, options, errors, sim)
+        shutil.rmtree(work / f"window{j - 1}", ignore_errors=True)
+        release_freed_memory()
+    all_angles = np.concatenate(angles)
+    tri = float(np.median(all_angles)) if len(all_angles) else 0.0
+    del rec
 
     # Place every frame outside the model by absolute pose from matches to the nearest model frames.
     model_keys = sorted(model_frames)
@@ -842,7 +961,7 @@ def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, opt
             continue
         idx = np.fromiter(corr.keys(), dtype=np.int64)
         pid = np.fromiter(corr.values(), dtype=np.int64)
-        p3 = np.array([res.points[p] for p in pid])
+        p3 = res.points[pid]
         out_pose = pycolmap.estimate_and_refine_absolute_pose(kp[idx], p3, cam, est, refine)
         if out_pose is None or int(out_pose["num_inliers"]) < options.min_points_per_frame:
             continue
@@ -947,8 +1066,8 @@ def _reprojection_errors(K: np.ndarray, world_to_cam: np.ndarray, points: np.nda
     return np.linalg.norm(uv - xy, axis=1)
 
 
-def _median_triangulation_angle(rec) -> float:
-    """Median over points of the largest angle between any two rays of its track (degrees)."""
+def _triangulation_angles(rec) -> np.ndarray:
+    """Per point of the model, the largest angle between any two rays of its track (degrees)."""
     centers = {iid: np.asarray(im.projection_center()) for iid, im in rec.images.items() if im.has_pose}
     angles = []
     for p in rec.points3D.values():
@@ -959,7 +1078,7 @@ def _median_triangulation_angle(rec) -> float:
         rays /= np.linalg.norm(rays, axis=1, keepdims=True) + 1e-12
         cos = np.clip((rays @ rays.T).min(), -1.0, 1.0)
         angles.append(math.degrees(math.acos(cos)))
-    return float(np.median(angles)) if angles else 0.0
+    return np.array(angles, dtype=np.float64)
 
 
 # ---------------------------------------------------------------- agreement and result
@@ -1003,15 +1122,14 @@ def _interpolate_pose(poses: dict[int, np.ndarray], i: int) -> np.ndarray:
 
 
 def _to_solve(res: _Result, n: int, width: int, height: int, fps: float, diag: SolveDiagnostics) -> CameraSolve:
-    used = sorted({int(p) for pid, _ in res.obs.values() for p in pid})
-    remap = {p: j for j, p in enumerate(used)}
-    points = np.array([res.points[p] for p in used]).reshape(-1, 3)
-    colors = np.array([res.colors.get(p, np.zeros(3, np.uint8)) for p in used], dtype=np.uint8).reshape(-1, 3)
+    used = np.unique(np.concatenate([pid for pid, _ in res.obs.values()] or [np.zeros(0, np.int64)]))
+    points = res.points[used].reshape(-1, 3)
+    colors = res.colors[used].reshape(-1, 3)
     offsets, ids, xys = [0], [], []
     for i in range(n):
         if i in res.obs:
             pid, xy = res.obs[i]
-            ids.append(np.array([remap[int(p)] for p in pid], dtype=np.int64))
+            ids.append(np.searchsorted(used, pid).astype(np.int64))
             xys.append(xy.astype(np.float32))
         offsets.append(offsets[-1] + (len(ids[-1]) if i in res.obs else 0))
     registered = np.array([i in res.poses for i in range(n)])
@@ -1092,6 +1210,8 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
                 attempt = queue.pop(0)
                 tick.note(attempt.name)
                 res = _run_attempt(scratch, attempt, motion, options)
+                if not res.report.passed:  # never delivered: keep its report and path, not its points
+                    res.obs, res.points, res.colors = {}, res.points[:0], res.colors[:0]
                 release_freed_memory()  # COLMAP's freed mapping memory back to the OS before the next attempt
                 results.append(res)
                 tried.append(attempt)

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from mcfx.cameras import (DEFAULT_ATTEMPTS, VERDICTS, Attempt, AttemptReport, CameraSolve, SolveOptions, _independent,
-                          _interpolate_pose, _Result, _settled_attempts,
-                          format_frame_ranges, keyframe_pairs, load_solve, save_solve, select_keyframes,
-                          solve_cameras)
+                          _interpolate_pose, _overlap_similarity, _Result, _settled_attempts,
+                          format_frame_ranges, keyframe_pairs, keyframe_windows, load_solve, save_solve,
+                          select_keyframes, solve_cameras)
 from mcfx.errors import McfxError, NoParallaxError
 from mcfx.geometry import Camera, umeyama_similarity
 from mcfx.pairs import frames_without_pair, select_pairs
@@ -62,6 +62,40 @@ def test_keyframe_pairs_neighbours_and_quadratic():
     assert (0, 8) in pairs and (0, 16) in pairs and (0, 32) in pairs   # 4, 8, 16 keyframes apart
     assert all(a < b for a, b in pairs)
     assert (0, 8) not in keyframe_pairs(keys, neighbours=2, quadratic=False)
+
+
+def test_keyframe_windows_are_bounded_and_overlap():
+    keys = list(range(0, 300, 3))  # 100 keyframes
+    assert keyframe_windows(keys[:64], 64, 16) == [keys[:64]]  # a model that fits stays one
+    windows = keyframe_windows(keys, 40, 12)
+    assert len(windows) == 4 and max(map(len, windows)) <= 40
+    assert windows[0][0] == keys[0] and windows[-1][-1] == keys[-1]
+    assert sorted({k for w in windows for k in w}) == keys
+    for before, after in zip(windows, windows[1:]):
+        assert before[-12:] == after[:12]  # each window continues from the last 12 of the one before
+    assert max(map(len, windows)) - min(map(len, windows)) <= 1  # evenly split, no stub window at the end
+
+
+def test_overlap_similarity_puts_a_window_onto_the_chain():
+    rng = np.random.default_rng(4)
+    q = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    R = q * np.sign(np.linalg.det(q))
+    s, t = 0.37, np.array([2.0, -1.0, 5.0])
+    chain, local = {}, {}
+    for i in range(6):  # cameras on a nearly straight path (a centre-only fit leaves the roll about it loose)
+        Rl = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+        Rl = Rl * np.sign(np.linalg.det(Rl))
+        c_local = np.array([0.1 * i, 0.002 * i * i, 0.0])
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = Rl, -Rl @ c_local
+        local[i] = T
+        Tc = np.eye(4)
+        Tc[:3, :3] = Rl @ R.T
+        Tc[:3, 3] = -Tc[:3, :3] @ (s * R @ c_local + t)
+        chain[i] = Tc
+    est = _overlap_similarity(chain, local, list(range(6)))
+    assert est[0] == pytest.approx(s) and np.allclose(est[1], R) and np.allclose(est[2], t)
+    assert _overlap_similarity(chain, local, [0, 1]) is None  # too few shared keyframes
 
 
 def test_agreement_needs_different_focal_starts():
@@ -212,6 +246,31 @@ def test_synthetic_clip_every_frame_registers_and_matches_ground_truth(synth_cli
     pairs = select_pairs(solve)
     assert frames_without_pair(pairs, n) == []
     assert all(abs(p.ref - p.src) <= 10 and p.overlap >= 0.6 for p in pairs)
+
+
+def test_a_clip_mapped_in_keyframe_windows_keeps_one_path_and_one_scale(synth_clip):
+    """A long clip's keyframes are mapped window by window (bounded memory); windows of 10 keyframes force
+    that on this short clip: the chained windows must still give one path, one lens and one scale."""
+    solve = solve_cameras(synth_clip.frames, synth_clip.person_ids > 0, fps=synth_clip.fps,
+                          options=SolveOptions(max_window_keyframes=10, window_overlap_keyframes=5))
+    chosen = next(a for a in solve.diagnostics.attempts if a.name == solve.diagnostics.chosen_attempt)
+    assert chosen.n_windows >= 3 and solve.registered.all()
+    assert solve.diagnostics.verdict == "trusted"
+    assert abs(solve.cameras[0].K[0, 0] / synth_clip.K[0, 0] - 1) < 0.03
+    err = _centre_errors(solve.cameras, synth_clip.cameras)
+    assert err.max() < 0.01, err.max()  # one model: 0.004; these windows: 0.004-0.006
+    n = len(synth_clip.frames)
+    for i in range(n - 5):  # no jump at a window's seam: every 5-frame relative rotation matches
+        rel_est = solve.cameras[i + 5].world_to_cam[:3, :3] @ solve.cameras[i].world_to_cam[:3, :3].T
+        rel_gt = synth_clip.cameras[i + 5].world_to_cam[:3, :3] @ synth_clip.cameras[i].world_to_cam[:3, :3].T
+        assert np.degrees(np.arccos(np.clip((np.trace(rel_est.T @ rel_gt) - 1) / 2, -1, 1))) < 0.3, i
+    scales = []  # the sparse points of every window at GT depth up to one scale (one model: 0.04 %; here ~1 %)
+    for i in range(0, n, 5):
+        uv, z = solve.sparse_depth(i)
+        u, v = np.round(uv).astype(int).T
+        keep = (u >= 0) & (u < solve.width) & (v >= 0) & (v < solve.height)
+        scales.append(np.median(synth_clip.depth[i][v[keep], u[keep]] / z[keep]))
+    assert np.std(scales) / np.mean(scales) < 0.03
 
 
 # ---------------------------------------------------------------- real footage
