@@ -10,7 +10,8 @@ solve, and real hand-held footage often barely translates. So we
 3. per attempt (feature setting, keyframe spacing, focal initialisation), map a motion-based keyframe
    subset (explicit pairs to the next few keyframes; one shared SIMPLE_RADIAL camera; largest model),
    refit it as a pinhole camera (downstream uses pinhole K only), then place every other frame by
-   absolute pose from its 2-D matches to the nearest keyframes' 3-D points;
+   absolute pose from its 2-D matches to the nearest keyframes' 3-D points; a long clip's keyframes
+   are mapped in overlapping windows chained onto each other, so memory stays bounded;
 4. score each attempt by acceptance checks (coverage, triangulation angle, |k1|, points per frame) and
    accept only when two attempts with different settings pass and agree on focal length and path.
 

@@ -6,6 +6,7 @@ source resolution and in their usual formats; everything here reads plain arrays
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,11 +28,18 @@ class InverseDepthRange:
         return np.clip((inv - self.min_inverse) / max(self.max_inverse - self.min_inverse, 1e-12), 0.0, 1.0)
 
 
-def clip_inverse_depth_range(depths: list[np.ndarray], low: float = 0.5, high: float = 99.5) -> InverseDepthRange:
-    """One range for the whole clip (robust percentiles), so exported frames do not flicker."""
+def clip_inverse_depth_range(depths: Sequence[np.ndarray], low: float = 0.5, high: float = 99.5) -> InverseDepthRange:
+    """One range for the whole clip (robust percentiles), so exported frames do not flicker. depths: any
+    sequence of (H, W) maps, read once each (a `FrameSequence` keeps a long clip out of memory); the
+    percentiles come from every 4th pixel of a long clip, the 0th and 100th from every pixel."""
     stride = 4 if depths[0].size * len(depths) > 4_000_000 else 1
-    sample = np.concatenate([(1.0 / np.maximum(d, 1e-9))[::stride, ::stride].ravel() for d in depths])
-    lo, hi = np.percentile(sample, [low, high])
+    samples, lowest, highest = [], np.inf, -np.inf
+    for d in depths:
+        inverse = 1.0 / np.maximum(d, 1e-9)
+        lowest, highest = min(lowest, float(inverse.min())), max(highest, float(inverse.max()))
+        samples.append(inverse[::stride, ::stride].ravel())
+    lo, hi = np.percentile(np.concatenate(samples), [low, high])
+    lo, hi = (lowest if low <= 0 else float(lo)), (highest if high >= 100 else float(hi))
     return InverseDepthRange(float(lo), float(max(hi, lo * 1.0001 + 1e-12)))
 
 

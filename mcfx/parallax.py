@@ -524,7 +524,7 @@ def run_workspace_stage(ws, params: ParallaxParams = ParallaxParams(), n_sources
     from dataclasses import asdict
 
     from mcfx.errors import McfxError
-    from mcfx.workspace import atomic_save_npz
+    from mcfx.workspace import FrameSequence, atomic_save_npz
 
     progress = progress or Progress(quiet=True)
     if not (ws.path / "cameras.json").exists() or not (ws.path / "pairs.json").exists():
@@ -560,7 +560,8 @@ def run_workspace_stage(ws, params: ParallaxParams = ParallaxParams(), n_sources
     # mask_stage: the people stage whose masks zero human pixels. `mcfx depth` passes its first people pass
     # ("people_initial", no motion source) because the final people pass reads this stage's C_ep.
     people_done = bool(ws.manifest["stages"].get(mask_stage, {}).get("complete"))
-    masks = [ws.load_people_mask(i) for i in range(ws.n_frames)] if people_done else None
+    # read per frame when needed: a clip's masks held as a list are 88 MB per 600 frames
+    masks = FrameSequence(ws.n_frames, ws.load_people_mask) if people_done else None
     stage = ws.stage("parallax", {"params": asdict(params), "masks": masks is not None, "n_sources": n_sources},
                      depends_on=["pairs"] + ([mask_stage] if people_done else []), outputs=["parallax"])
     if stage.done and not force:

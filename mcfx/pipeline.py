@@ -387,7 +387,7 @@ def stage_exports(ws: Workspace, kinds: Sequence[str], progress: Progress) -> di
     written: dict[str, str] = {}
     if not kinds:
         return written
-    depths = [ws.load_depth(i) for i in range(ws.n_frames)]
+    depths = FrameSequence(ws.n_frames, ws.load_depth)  # read per frame: 354 MB per 600 frames as a list
     # PNG values cover the clip's whole range (nothing clipped); the preview's colours a robust 2-98 %
     # range, so a few outlier pixels do not flatten the picture
     depth_range = export.clip_inverse_depth_range(depths, 0.0, 100.0)

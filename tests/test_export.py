@@ -27,6 +27,22 @@ def test_png16_and_exr_round_trip(tmp_path):
     assert np.array_equal(z, depth)
 
 
+def test_a_long_clips_full_range_covers_every_pixel_read_one_frame_at_a_time():
+    from mcfx.workspace import FrameSequence
+
+    rng = np.random.default_rng(0)
+    stack = rng.uniform(2.0, 8.0, size=(40, 144, 256)).astype(np.float32)  # > 4 M pixels: percentiles sampled
+    stack[17, 5, 7] = 0.5    # nearest pixel of the clip, off the every-4th-pixel sample grid
+    stack[33, 141, 250] = 50.0  # farthest
+    reads = []
+    depths = FrameSequence(len(stack), lambda i: reads.append(i) or stack[i])
+    full = clip_inverse_depth_range(depths, 0, 100)
+    assert full.max_inverse == np.float32(1 / 0.5) and full.min_inverse == np.float32(1 / 50.0)
+    assert sorted(set(reads)) == list(range(len(stack))) and len(reads) <= len(stack) + 1  # one pass, none held
+    robust = clip_inverse_depth_range(list(stack), 2, 98)
+    assert 1 / 8.0 < robust.min_inverse < robust.max_inverse < 1 / 2.0
+
+
 def test_guided_upsampling_snaps_depth_edges_to_image_edges():
     big_w, big_h, factor = 512, 64, 4
     gt_depth, rgb = _step_scene(big_w, big_h, edge_x=203)  # edge not on the low-res grid
