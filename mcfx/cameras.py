@@ -139,8 +139,9 @@ class SolveOptions:
     focal_px: float | None = None         # a known focal length (working-resolution px): held fixed, not solved
     mask_dilate_px: int = 4               # grow person masks so features on their outline are dropped
     abs_pose_max_error_px: float = 4.0
-    max_window_keyframes: int = 64        # a longer keyframe list is mapped in windows of this many keyframes
-    window_overlap_keyframes: int = 16    # ... each continuing from the previous window's last 16
+    max_window_keyframes: int = 128       # a longer keyframe list is mapped in windows of this many keyframes
+    window_overlap_keyframes: int = 32    # ... each continuing from the previous window's last 32 (docs/cameras.md:
+                                          # 64/16 cost accuracy on 300-frame clips; 128/32 matched one model)
     num_threads: int = field(default_factory=configured_threads)  # -1: all cores (MCFX_THREADS limits it)
     seed: int = 0
 
