@@ -273,6 +273,74 @@ def test_a_clip_mapped_in_keyframe_windows_keeps_one_path_and_one_scale(synth_cl
     assert np.std(scales) / np.mean(scales) < 0.03
 
 
+def test_attempts_run_two_at_a_time_and_are_taken_in_one_core_order(synth_clip, monkeypatch):
+    """With two cores the attempts map two at a time; the search still takes them in the order a one-core
+    run does, so the first of a pair that agrees with an earlier attempt decides, whichever ends first."""
+    import time
+
+    from mcfx import cameras
+
+    n = len(synth_clip.frames)
+    poses = {i: synth_clip.cameras[i].world_to_cam for i in range(n)}
+    outcome = {"base": 480.0, "fov60-wide": 470.0, "no-masks": 470.0}  # focal of the attempts that pass
+    spans: dict[str, tuple[float, float, int]] = {}
+
+    def fake_attempt(scratch, attempt, motion, options):
+        start = time.perf_counter()
+        time.sleep(0.4 if attempt.name in ("base", "fov60-wide") else 0.05)  # the first of a pair ends last
+        spans[attempt.name] = (start, time.perf_counter(), options.num_threads)
+        focal = outcome.get(attempt.name)
+        failed = () if focal else ("no model",)
+        report = AttemptReport(attempt.name, 10, 1, n, focal or float("nan"), focal or float("nan"), 0.0, 6.0, 0.5,
+                               50, 0.1, failed)
+        obs = {i: (np.zeros(0, np.int64), np.zeros((0, 2))) for i in range(n)}
+        return _Result(report, K=synth_clip.K.copy(), poses=dict(poses) if focal else {}, obs=obs if focal else {})
+
+    monkeypatch.setattr(cameras, "_run_attempt", fake_attempt)
+    for cores in (1, 2):
+        spans.clear()
+        solve = solve_cameras(synth_clip.frames, synth_clip.person_ids > 0, fps=synth_clip.fps,
+                              options=SolveOptions(num_threads=cores))
+        d = solve.diagnostics
+        # base passes, fov60-dense fails, fov60-wide agrees with base: the search ends there
+        assert [a.name for a in d.attempts] == ["base", "fov60-dense", "fov60-wide"]
+        assert {d.chosen_attempt, d.agreement["with"]} == {"base", "fov60-wide"}
+        if cores == 1:
+            assert set(spans) == {"base", "fov60-dense", "fov60-wide"}
+        else:  # no-masks ran beside fov60-wide (finishing first) and was not needed
+            assert set(spans) == {"base", "fov60-dense", "fov60-wide", "no-masks"}
+            for a, b in (("base", "fov60-dense"), ("fov60-wide", "no-masks")):
+                assert spans[b][0] < spans[a][1] and spans[a][0] < spans[b][1], (a, b)  # overlapped in time
+            assert all(threads == 1 for _, _, threads in spans.values())  # one COLMAP thread each
+
+
+def test_colmap_log_redirect_nests_across_threads(tmp_path):
+    """fd 2 is the process's: two attempts quieting COLMAP at once must leave it as it was."""
+    import os
+    import threading
+
+    from mcfx import cameras
+
+    scratch = cameras._Scratch(np.zeros((2, 16, 16, 3), np.uint8), None, SolveOptions(num_threads=1), tmp_path)
+    before = os.fstat(2)
+    inside = threading.Barrier(2)
+
+    def quiet_while_the_other_is():
+        with scratch.quiet():
+            inside.wait(timeout=10)  # both threads inside at once
+            os.write(2, b"to the log\n")
+            inside.wait(timeout=10)
+
+    workers = [threading.Thread(target=quiet_while_the_other_is) for _ in range(2)]
+    for w in workers:
+        w.start()
+    for w in workers:
+        w.join()
+    after = os.fstat(2)
+    assert (after.st_ino, after.st_dev) == (before.st_ino, before.st_dev)
+    assert (tmp_path / "colmap.log").read_bytes().count(b"to the log") == 2
+
+
 # ---------------------------------------------------------------- real footage
 
 @pytest.mark.slow
