@@ -8,7 +8,7 @@ import pytest
 
 from mcfx.errors import McfxError
 from mcfx.people.base import PeopleContext, Person, SourceResult
-from mcfx.people.combine import CombineParams, combine, dilate
+from mcfx.people.combine import CombineParams, combine, dilate, unexplained_motion
 from mcfx.people.keypoints import JOINT_INDEX
 from mcfx.people.mattes import MatteSource, read_mattes
 from mcfx.people.tracking import TrackingParams
@@ -46,6 +46,22 @@ def test_motion_only_kept_when_steady_and_not_overlapping_learned():
         assert np.array_equal(out.masks[t], learned_mask | steady)
     assert {p.track_id for f in out.people for p in f} == {0, 1}
     assert out.keypoint_image(0, radius=2)[12, 12] == 1
+
+
+def test_unexplained_motion_is_what_moves_beyond_the_people_found():
+    h, w = 60, 80
+    person = _box(h, w, 10, 50, 5, 20)
+    on_person = _box(h, w, 12, 48, 6, 18)  # motion on a detected person: explained
+    beside = _box(h, w, 10, 50, 10, 40)  # overlaps the person, but most of it lies beyond them
+    apart = _box(h, w, 10, 50, 50, 65)
+    speck = _box(h, w, 55, 57, 70, 72)
+    regions = unexplained_motion([[Person(mask=person)], []],
+                                 [[Person(mask=on_person), Person(mask=beside), Person(mask=apart), Person(mask=speck)],
+                                  [Person(mask=apart)]], h, w, min_area=0.02)
+    first = sorted(regions[0], key=lambda r: np.flatnonzero(r.any(0))[0])
+    assert len(first) == 2 and np.array_equal(first[1], apart)
+    assert np.array_equal(first[0], beside & ~dilate(person, 4))  # only the part no person explains
+    assert len(regions[1]) == 1 and np.array_equal(regions[1][0], apart)  # nobody found: all of it
 
 
 def test_gap_in_learned_is_filled_and_dilation_grows_by_radius():
@@ -157,6 +173,31 @@ def test_learned_source_on_real_footage():
     near = dilate(gts[0], 6)
     uv = np.round(person.joints[ok]).astype(int)
     assert np.mean(near[uv[:, 1].clip(0, 287), uv[:, 0].clip(0, 511)]) > 0.9
+
+
+def test_learned_source_finds_a_person_again_in_a_crop_where_something_moves():
+    """`find_again` on real footage: a crop around where the person moves finds them when the frame's own
+    passes had not (here: pretended), a region on bare background finds nobody, and a person already found
+    is not found twice."""
+    pytest.importorskip("mediapipe", reason="optional learned source not installed")
+    from mcfx.people.learned import MediapipeSource
+
+    _, frames, gts = _davis("lucia", 2)
+    h, w = gts[0].shape
+    rows, cols = np.flatnonzero(gts[0].any(1)), np.flatnonzero(gts[0].any(0))
+    moving = np.zeros((h, w), bool)  # motion evidence covers only part of a walker (here her middle 60 %)
+    top, bottom = rows[0] + int(0.2 * (rows[-1] - rows[0])), rows[0] + int(0.8 * (rows[-1] - rows[0]))
+    moving[top:bottom] = gts[0][top:bottom]
+    bare = _box(h, w, 10, 60, 10, 60) & ~dilate(gts[0], 20)
+    source = MediapipeSource()
+    nobody = _result("learned", [[], []], h, w)
+    again = source.find_again(frames, nobody, [[moving], [bare]], threads=2)
+    assert len(again.people[0]) == 1 and again.people[0][0].source == "learned"
+    found = again.people[0][0].mask
+    assert (found & gts[0]).sum() / (found | gts[0]).sum() > 0.7
+    assert again.people[1] == ()  # nothing moves there but the background
+    twice = source.find_again(frames, _result("learned", [[Person(mask=gts[0])], []], h, w), [[moving], []])
+    assert len(twice.people[0]) == 1  # the person given, nobody added
 
 
 @pytest.mark.slow

@@ -47,6 +47,8 @@ class CombineParams:
     motion_max_overlap: motion regions overlapping learned people by more than this fraction are dropped.
     motion_min_aspect: least height / width of a motion-only region's box when a learned source ran (flow
         failures and misfit parallax on real footage form wide blobs; a walking or running person is upright).
+    find_again / find_again_min_area: before combining, a learned source that can (`find_again`) runs its
+        detector on crops around the motion regions that none of its people explain (`unexplained_motion`).
     """
 
     dilate_px: int = 0
@@ -57,6 +59,8 @@ class CombineParams:
     motion_max_overlap: float = 0.2
     motion_min_aspect: float = 1.0
     frozen: bool = True  # spread people who stand still over every frame (needs cameras and C_ep)
+    find_again: bool = True  # look for people with the detector again where something moves unexplained
+    find_again_min_area: float = 0.002  # ... in regions of at least this fraction of the frame
 
 
 def flow_cache(frames: Sequence[np.ndarray], backend: FlowBackend, keep: int = 16) -> FlowFn:
@@ -159,6 +163,28 @@ def combine(results: Sequence[SourceResult], frames: Sequence[np.ndarray], param
                         still_tracks=frozenset(still))
 
 
+def unexplained_motion(people: Sequence[Sequence], motion: Sequence[Sequence], h: int, w: int,
+                       min_area: float) -> list[list[np.ndarray]]:
+    """Per frame, the parts of the motion source's regions (`motion[t]`: Person) that no person in
+    `people[t]` (grown by 4 px) covers, as (H, W) bool masks of connected parts of at least `min_area` x
+    the frame: where something moves that the detector did not explain."""
+    out = []
+    for found, moving in zip(people, motion):
+        regions: list[np.ndarray] = []
+        if moving:
+            covered = np.zeros((h, w), bool)
+            for p in found:
+                covered |= p.mask
+            covered = dilate(covered, 4)
+            rest = np.zeros((h, w), np.uint8)
+            for p in moving:
+                rest |= (p.mask & ~covered).astype(np.uint8)
+            n, comp, stats, _ = cv2.connectedComponentsWithStats(rest, connectivity=8)
+            regions = [comp == k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= min_area * h * w]
+        out.append(regions)
+    return out
+
+
 def run_people(frames: Sequence[np.ndarray], sources: Sequence, context: PeopleContext | None = None,
                params: CombineParams = CombineParams(), progress: Progress | None = None,
                flow_backend: FlowBackend | None = None,
@@ -179,6 +205,19 @@ def run_people(frames: Sequence[np.ndarray], sources: Sequence, context: PeopleC
         with progress.stage(f"people: {source.name}", total=len(frames)) as tick:
             results.append(source.detect(frames, replace(context, on_frame=tick.advance)))
             tick.advance(len(frames) - tick.done)  # sources that do not report per frame
+    motion = [r for r in results if r.name in MOTION_SOURCES]
+    if params.find_again and motion and not any(r.name in MATTE_SOURCES for r in results):
+        for k, source in enumerate(sources):
+            if not hasattr(source, "find_again"):
+                continue
+            h, w = results[k].height, results[k].width
+            regions = unexplained_motion(results[k].people, [[p for r in motion for p in r.people[t]]
+                                                             for t in range(len(frames))],
+                                         h, w, params.find_again_min_area)
+            with progress.stage(f"people: {source.name} again where something moves",
+                                total=sum(1 for r in regions if r)) as tick:
+                results[k] = source.find_again(frames, results[k], regions, threads=context.threads)
+                tick.advance(tick.total)
     with progress.stage("people: combine", total=1) as tick:
         out = combine(results, frames, params, flow_backend, context)
         tick.advance()

@@ -121,6 +121,9 @@ class MediapipeSource:
         learned source 0.90 -> 0.83), all with presence <= 0.85 (most < 0.45), while the real people found
         in tiles of generated clips (tune members still02 and still08) score >= 0.93. Checked on clips it
         was not chosen on (people_family members 5, 7, 9, every 3rd frame): 44 of 46 real tile finds kept.
+    crop_scale, min_crop_px, max_crops: `find_again`'s square crop around a region where something moves
+        that no person explains (this x the region's longer side, at least min_crop_px), and how many such
+        regions of one frame are looked at (the largest first).
     """
 
     max_people: int = 4
@@ -130,6 +133,9 @@ class MediapipeSource:
     max_overlap: float = 0.3
     tiles: bool = True
     tile_min_score: float = 0.9
+    crop_scale: float = 1.6
+    min_crop_px: int = 96
+    max_crops: int = 2
     name: str = "learned"
 
     def detect(self, frames: Sequence[np.ndarray], context: PeopleContext) -> SourceResult:
@@ -150,10 +156,7 @@ class MediapipeSource:
         )
         people: list[tuple[Person, ...]] = []
         step_ms = 1000.0 / max(context.fps, 1e-3)
-        again = vision.PoseLandmarkerOptions(
-            base_options=BaseOptions(model_asset_buffer=pose_bundle()), running_mode=vision.RunningMode.IMAGE,
-            num_poses=self.max_people, output_segmentation_masks=True,
-            min_pose_detection_confidence=self.min_detection, min_pose_presence_confidence=self.min_detection)
+        again = self._image_options()
         threads = max(1, context.threads)
         with ExitStack() as stack:
             with _native_stderr_silenced():
@@ -190,6 +193,75 @@ class MediapipeSource:
                     quiet.close()
             quiet.close()
         return SourceResult(self.name, tuple(people), h, w)
+
+    def _image_options(self):
+        from mediapipe.tasks.python import BaseOptions, vision
+
+        return vision.PoseLandmarkerOptions(
+            base_options=BaseOptions(model_asset_buffer=pose_bundle()), running_mode=vision.RunningMode.IMAGE,
+            num_poses=self.max_people, output_segmentation_masks=True,
+            min_pose_detection_confidence=self.min_detection, min_pose_presence_confidence=self.min_detection)
+
+    def find_again(self, frames: Sequence[np.ndarray], found: SourceResult, regions: Sequence[Sequence[np.ndarray]],
+                   threads: int = 1) -> SourceResult:
+        """`found` plus the people the detector sees in square crops around `regions` (per frame, (H, W)
+        bool masks of places where something moves that no person found explains: the motion source's
+        regions minus the people, `combine.unexplained_motion`). Why: BlazePose misses small, far and
+        side-on walkers for long stretches, while their motion shows in C_ep; a crop shows them 2-4x
+        larger than the whole frame does. A crop's person counts only with the tiles' presence score
+        (`tile_min_score`) and when it overlaps the region; people already found are painted out first."""
+        mp = _import_mediapipe()
+        from mediapipe.tasks.python import vision
+
+        h, w = found.height, found.width
+        todo = [t for t in range(len(frames)) if regions[t]]
+        if not todo:
+            return found
+        people = list(found.people)
+        with ExitStack() as stack:
+            idle: queue.SimpleQueue = queue.SimpleQueue()
+            with _native_stderr_silenced():
+                for _ in range(max(1, threads)):
+                    idle.put(stack.enter_context(vision.PoseLandmarker.create_from_options(self._image_options())))
+
+            def one(t: int) -> list[Person]:
+                detector = idle.get()
+                try:
+                    return self._crop_pass(detector, mp, np.ascontiguousarray(frames[t][..., :3]), people[t],
+                                           regions[t])
+                finally:
+                    idle.put(detector)
+
+            for t, more in zip(todo, map_ordered(one, todo, max(1, threads))):
+                people[t] = tuple(people[t]) + tuple(more)
+        return replace(found, people=tuple(people))
+
+    def _crop_pass(self, detector, mp, rgb: np.ndarray, found: Sequence[Person], regions: Sequence[np.ndarray]
+                   ) -> list[Person]:
+        """People in crops around the largest `max_crops` regions of one frame (see `find_again`)."""
+        h, w = rgb.shape[:2]
+        fill = np.median(rgb.reshape(-1, 3), axis=0).astype(np.uint8)
+        hidden, painted = self._paint_out(rgb, found, fill)
+        more: list[Person] = []
+        for region in sorted(regions, key=lambda r: -int(np.count_nonzero(r)))[:self.max_crops]:
+            if np.count_nonzero(region & ~hidden) < 0.5 * np.count_nonzero(region):
+                continue  # an earlier crop of this frame found whoever moves here
+            rows, cols = np.flatnonzero(region.any(axis=1)), np.flatnonzero(region.any(axis=0))
+            side = int(min(h, w, max(self.min_crop_px, self.crop_scale * max(rows[-1] - rows[0], cols[-1] - cols[0]))))
+            cy, cx = (rows[0] + rows[-1]) // 2, (cols[0] + cols[-1]) // 2
+            y0, x0 = int(np.clip(cy - side // 2, 0, h - side)), int(np.clip(cx - side // 2, 0, w - side))
+            crop = np.ascontiguousarray(painted[y0:y0 + side, x0:x0 + side])
+            for p in self._people(detector.detect(mp.Image(image_format=mp.ImageFormat.SRGB, data=crop)), side, side):
+                mask = np.zeros((h, w), bool)
+                mask[y0:y0 + side, x0:x0 + side] = p.mask
+                area = np.count_nonzero(mask)
+                if p.score < self.tile_min_score or not area or \
+                        np.count_nonzero(mask & hidden) > self.max_overlap * area or \
+                        np.count_nonzero(mask & region) < 0.25 * min(area, np.count_nonzero(region)):
+                    continue  # unsure, someone already found, or not who moves in this region
+                more.append(replace(p, mask=mask, joints=p.joints + np.array([x0, y0], np.float32)))
+                hidden |= cv2.dilate(mask.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+        return more
 
     def _more_people(self, second, rgb: np.ndarray, found: list[Person], h: int, w: int) -> list[Person]:
         """A frame's people after the tracking pass: the pass with them painted out (optional), then tiles."""
