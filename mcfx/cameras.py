@@ -832,14 +832,19 @@ def _carry_overlap(rec, overlap: list[int], folder: Path) -> Path:
     return folder
 
 
+def _pose_matrix(cam_from_world) -> np.ndarray:
+    """A pycolmap Rigid3d (camera from world) as a (4, 4) world_to_cam matrix."""
+    T = np.eye(4)
+    T[:3, :4] = cam_from_world.matrix()
+    return T
+
+
 def _model_poses(rec) -> dict[int, np.ndarray]:
     """frame -> world_to_cam (4, 4) of the model's posed images."""
     poses = {}
     for image in rec.images.values():
         if image.has_pose:
-            T = np.eye(4)
-            T[:3, :4] = image.cam_from_world().matrix()
-            poses[int(image.name.split(".")[0])] = T
+            poses[int(image.name.split(".")[0])] = _pose_matrix(image.cam_from_world())
     return poses
 
 
@@ -890,8 +895,7 @@ def _collect_model(rec, res: _Result, model_frames: dict[int, np.ndarray], optio
         have = pids != INVALID_ID
         pids[have] += np.uint64(offset)
         model_frames[i] = pids
-        T = np.eye(4)
-        T[:3, :4] = image.cam_from_world().matrix()
+        T = _pose_matrix(image.cam_from_world())
         if sim is not None:
             Rc = T[:3, :3] @ R.T
             T[:3, :3], T[:3, 3] = Rc, s * T[:3, 3] - Rc @ t
@@ -1012,8 +1016,7 @@ def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, opt
         if out_pose is None or int(out_pose["num_inliers"]) < options.min_points_per_frame:
             continue
         inl = np.asarray(out_pose["inlier_mask"], dtype=bool)
-        T = np.eye(4)
-        T[:3, :4] = out_pose["cam_from_world"].matrix()
+        T = _pose_matrix(out_pose["cam_from_world"])
         xy = kp[idx][inl] - 0.5
         e = _reprojection_errors(K, T, p3[inl], xy)
         keep = e <= options.abs_pose_max_error_px
