@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from mcfx.errors import McfxError
-from mcfx.people.base import PeopleContext, Person, SourceResult
+from mcfx.people.base import BoxMask, PeopleContext, Person, SourceResult
 from mcfx.people.combine import CombineParams, combine, dilate, unexplained_motion
 from mcfx.people.keypoints import JOINT_INDEX
 from mcfx.people.mattes import MatteSource, read_mattes
@@ -58,10 +58,10 @@ def test_unexplained_motion_is_what_moves_beyond_the_people_found():
     regions = unexplained_motion([[Person(mask=person)], []],
                                  [[Person(mask=on_person), Person(mask=beside), Person(mask=apart), Person(mask=speck)],
                                   [Person(mask=apart)]], h, w, min_area=0.02)
-    first = sorted(regions[0], key=lambda r: np.flatnonzero(r.any(0))[0])
+    first = sorted((r.full() for r in regions[0]), key=lambda r: np.flatnonzero(r.any(0))[0])
     assert len(first) == 2 and np.array_equal(first[1], apart)
     assert np.array_equal(first[0], beside & ~dilate(person, 4))  # only the part no person explains
-    assert len(regions[1]) == 1 and np.array_equal(regions[1][0], apart)  # nobody found: all of it
+    assert len(regions[1]) == 1 and np.array_equal(regions[1][0].full(), apart)  # nobody found: all of it
 
 
 def test_gap_in_learned_is_filled_and_dilation_grows_by_radius():
@@ -191,12 +191,12 @@ def test_learned_source_finds_a_person_again_in_a_crop_where_something_moves():
     bare = _box(h, w, 10, 60, 10, 60) & ~dilate(gts[0], 20)
     source = MediapipeSource()
     nobody = _result("learned", [[], []], h, w)
-    again = source.find_again(frames, nobody, [[moving], [bare]], threads=2)
+    again = source.find_again(frames, nobody, [[BoxMask.of(moving)], [BoxMask.of(bare)]], threads=2)
     assert len(again.people[0]) == 1 and again.people[0][0].source == "learned"
     found = again.people[0][0].mask
     assert (found & gts[0]).sum() / (found | gts[0]).sum() > 0.7
     assert again.people[1] == ()  # nothing moves there but the background
-    twice = source.find_again(frames, _result("learned", [[Person(mask=gts[0])], []], h, w), [[moving], []])
+    twice = source.find_again(frames, _result("learned", [[Person(mask=gts[0])], []], h, w), [[BoxMask.of(moving)], []])
     assert len(twice.people[0]) == 1  # the person given, nobody added
 
 

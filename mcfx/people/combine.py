@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from mcfx.flow import DISFlow, FlowBackend
-from mcfx.people.base import MaskStack, PeopleContext, PeopleResult, Person, SourceResult
+from mcfx.people.base import BoxMask, MaskStack, PeopleContext, PeopleResult, Person, SourceResult
 from mcfx.people.frozen import extend_frozen_people, still_people
 from mcfx.people.tracking import FlowFn, TrackingParams, assign_tracks, fill_gaps
 from mcfx.progress import Progress
@@ -164,10 +164,10 @@ def combine(results: Sequence[SourceResult], frames: Sequence[np.ndarray], param
 
 
 def unexplained_motion(people: Sequence[Sequence], motion: Sequence[Sequence], h: int, w: int,
-                       min_area: float) -> list[list[np.ndarray]]:
+                       min_area: float) -> list[list[BoxMask]]:
     """Per frame, the parts of the motion source's regions (`motion[t]`: Person) that no person in
-    `people[t]` (grown by 4 px) covers, as (H, W) bool masks of connected parts of at least `min_area` x
-    the frame: where something moves that the detector did not explain."""
+    `people[t]` (grown by 4 px) covers, as `BoxMask`s (small for a long clip) of connected parts of at least
+    `min_area` x the frame: where something moves that the detector did not explain."""
     out = []
     for found, moving in zip(people, motion):
         regions: list[np.ndarray] = []
@@ -180,7 +180,7 @@ def unexplained_motion(people: Sequence[Sequence], motion: Sequence[Sequence], h
             for p in moving:
                 rest |= (p.mask & ~covered).astype(np.uint8)
             n, comp, stats, _ = cv2.connectedComponentsWithStats(rest, connectivity=8)
-            regions = [comp == k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= min_area * h * w]
+            regions = [BoxMask.of(comp == k) for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= min_area * h * w]
         out.append(regions)
     return out
 

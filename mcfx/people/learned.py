@@ -31,7 +31,7 @@ import numpy as np
 
 from mcfx.errors import McfxError
 from mcfx.parallel import map_ordered
-from mcfx.people.base import PeopleContext, Person, SourceResult
+from mcfx.people.base import BoxMask, PeopleContext, Person, SourceResult
 from mcfx.people.keypoints import from_blazepose
 
 INSTALL_HINT = ("pip install --no-deps mediapipe==0.10.21 && "
@@ -202,11 +202,11 @@ class MediapipeSource:
             num_poses=self.max_people, output_segmentation_masks=True,
             min_pose_detection_confidence=self.min_detection, min_pose_presence_confidence=self.min_detection)
 
-    def find_again(self, frames: Sequence[np.ndarray], found: SourceResult, regions: Sequence[Sequence[np.ndarray]],
+    def find_again(self, frames: Sequence[np.ndarray], found: SourceResult, regions: Sequence[Sequence[BoxMask]],
                    threads: int = 1) -> SourceResult:
-        """`found` plus the people the detector sees in square crops around `regions` (per frame, (H, W)
-        bool masks of places where something moves that no person found explains: the motion source's
-        regions minus the people, `combine.unexplained_motion`). Why: BlazePose misses small, far and
+        """`found` plus the people the detector sees in square crops around `regions` (per frame, masks of
+        places where something moves that no person found explains: the motion source's regions minus the
+        people, `combine.unexplained_motion`). Why: BlazePose misses small, far and
         side-on walkers for long stretches, while their motion shows in C_ep; a crop shows them 2-4x
         larger than the whole frame does. A crop's person counts only with the tiles' presence score
         (`tile_min_score`) and when it overlaps the region; people already found are painted out first."""
@@ -236,14 +236,15 @@ class MediapipeSource:
                 people[t] = tuple(people[t]) + tuple(more)
         return replace(found, people=tuple(people))
 
-    def _crop_pass(self, detector, mp, rgb: np.ndarray, found: Sequence[Person], regions: Sequence[np.ndarray]
+    def _crop_pass(self, detector, mp, rgb: np.ndarray, found: Sequence[Person], regions: Sequence[BoxMask]
                    ) -> list[Person]:
         """People in crops around the largest `max_crops` regions of one frame (see `find_again`)."""
         h, w = rgb.shape[:2]
         fill = np.median(rgb.reshape(-1, 3), axis=0).astype(np.uint8)
         hidden, painted = self._paint_out(rgb, found, fill)
         more: list[Person] = []
-        for region in sorted(regions, key=lambda r: -int(np.count_nonzero(r)))[:self.max_crops]:
+        for box in sorted(regions, key=lambda r: -int(np.count_nonzero(r.crop)))[:self.max_crops]:
+            region = box.full()
             if np.count_nonzero(region & ~hidden) < 0.5 * np.count_nonzero(region):
                 continue  # an earlier crop of this frame found whoever moves here
             rows, cols = np.flatnonzero(region.any(axis=1)), np.flatnonzero(region.any(axis=0))
