@@ -455,7 +455,6 @@ class _Scratch:
         # Two attempts may run at once (`solve_cameras`): the databases and the caches below are shared
         # between them, so every method touching them holds this lock; mapping reads a private copy.
         self._lock = threading.RLock()
-        self._stderr_lock = threading.Lock()  # its own: an attempt's mapping must not wait for the other's matching
         self._quiet_depth, self._saved_stderr = 0, -1
         self._extracted: dict[tuple[int, bool], set[int]] = {}
         self._image_ids: dict[tuple[int, bool], dict[str, int]] = {}
@@ -468,7 +467,7 @@ class _Scratch:
         """COLMAP logs every step through glog on fd 2 and resets the log level inside its calls, so
         send fd 2 to a log file in the scratch folder for the duration of a call. fd 2 belongs to the
         process: with two attempts running, the first call in redirects it and the last one out restores it."""
-        with self._stderr_lock:
+        with self._lock:
             if self._quiet_depth == 0:
                 sys.stderr.flush()
                 self._saved_stderr = os.dup(2)
@@ -478,7 +477,7 @@ class _Scratch:
         try:
             yield
         finally:
-            with self._stderr_lock:
+            with self._lock:
                 self._quiet_depth -= 1
                 if self._quiet_depth == 0:
                     os.dup2(self._saved_stderr, 2)
