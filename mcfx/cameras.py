@@ -1249,9 +1249,8 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
         path_allowed = _path_allowed(parallax, options)
         search = _Search(options, path_allowed)
         # Two attempts that pass and agree end the search, so with two cores or more they run two at a
-        # time, each with the run's threads (COLMAP leaves cores idle through much of its mapping and
-        # bundle adjustment: 60-frame solves 15-30 % sooner than one after the other, and 10-18 % sooner
-        # than with one thread each), and are taken in the order a one-core run takes them.
+        # time (one COLMAP thread each: its mapping and bundle adjustment barely use a second) and are
+        # taken in the order a one-core run takes them, so both choose the same pair.
         cores = options.num_threads if options.num_threads > 0 else available_cores()
         side_by_side = min(2, cores)
         with progress.stage("cameras: solve", total=len(attempts) + 2) as tick:
@@ -1259,7 +1258,9 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
             while queue and search.accepted is None:
                 batch = [queue.pop(0) for _ in range(min(side_by_side, len(queue)))]
                 tick.note(" + ".join(a.name for a in batch))
-                ran = map_ordered(lambda a: _run_attempt(scratch, a, motion, options), batch, len(batch))
+                run_options = options if len(batch) == 1 else \
+                    dataclasses.replace(options, num_threads=max(1, cores // len(batch)))
+                ran = map_ordered(lambda a: _run_attempt(scratch, a, motion, run_options), batch, len(batch))
                 for attempt, res in zip(batch, ran):
                     if search.accepted is None:
                         search.add(attempt, res)

@@ -311,6 +311,7 @@ def test_attempts_run_two_at_a_time_and_are_taken_in_one_core_order(synth_clip, 
             assert set(spans) == {"base", "fov60-dense", "fov60-wide", "no-masks"}
             for a, b in (("base", "fov60-dense"), ("fov60-wide", "no-masks")):
                 assert spans[b][0] < spans[a][1] and spans[a][0] < spans[b][1], (a, b)  # overlapped in time
+            assert all(threads == 1 for _, _, threads in spans.values())  # one COLMAP thread each
 
 
 def test_colmap_log_redirect_nests_across_threads(tmp_path):
