@@ -13,8 +13,7 @@ solve, and real hand-held footage often barely translates. So we
    absolute pose from its 2-D matches to the nearest keyframes' 3-D points; a long clip's keyframes
    are mapped in overlapping windows chained onto each other, so memory stays bounded;
 4. score each attempt by acceptance checks (coverage, triangulation angle, |k1|, points per frame) and
-   accept only when two attempts with different settings pass and agree on focal length and path
-   (attempts run two at a time when there are two cores).
+   accept only when two attempts with different settings pass and agree on focal length and path.
 
 Anything else raises `NoParallaxError` (static camera / near-pure rotation) or `McfxError` naming the
 frames that did not register — never a silently wrong solve.
@@ -24,16 +23,13 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import functools
 import json
 import logging
 import math
 import os
 import shutil
-import sqlite3
 import sys
 import tempfile
-import threading
 import time
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, fields
@@ -413,15 +409,6 @@ def _name(i: int) -> str:
     return f"{i:05d}.png"
 
 
-def _locked(method):
-    """A `_Scratch` method run under the scratch's lock."""
-    @functools.wraps(method)
-    def locked(self, *args, **kwargs):
-        with self._lock:
-            return method(self, *args, **kwargs)
-    return locked
-
-
 class _Scratch:
     """Temp folder with the frames as PNG, person masks in COLMAP's mask layout, and one DB per feature setting."""
 
@@ -452,10 +439,6 @@ class _Scratch:
         threads = options.num_threads if options.num_threads > 0 else available_cores()
         for _ in map_ordered(write, range(self.n), threads):
             pass
-        # Two attempts may run at once (`solve_cameras`): the databases and the caches below are shared
-        # between them, so every method touching them holds this lock; mapping reads a private copy.
-        self._lock = threading.RLock()
-        self._quiet_depth, self._saved_stderr = 0, -1
         self._extracted: dict[tuple[int, bool], set[int]] = {}
         self._image_ids: dict[tuple[int, bool], dict[str, int]] = {}
         self._keypoints: dict[tuple[int, int], np.ndarray] = {}
@@ -465,28 +448,22 @@ class _Scratch:
     @contextmanager
     def quiet(self):
         """COLMAP logs every step through glog on fd 2 and resets the log level inside its calls, so
-        send fd 2 to a log file in the scratch folder for the duration of a call. fd 2 belongs to the
-        process: with two attempts running, the first call in redirects it and the last one out restores it."""
-        with self._lock:
-            if self._quiet_depth == 0:
-                sys.stderr.flush()
-                self._saved_stderr = os.dup(2)
-                with open(self.root / "colmap.log", "ab") as f:
-                    os.dup2(f.fileno(), 2)
-            self._quiet_depth += 1
+        send fd 2 to a log file in the scratch folder for the duration of a call."""
+        sys.stderr.flush()
+        saved = os.dup(2)
         try:
-            yield
+            with open(self.root / "colmap.log", "ab") as f:
+                os.dup2(f.fileno(), 2)
+                try:
+                    yield
+                finally:
+                    os.dup2(saved, 2)
         finally:
-            with self._lock:
-                self._quiet_depth -= 1
-                if self._quiet_depth == 0:
-                    os.dup2(self._saved_stderr, 2)
-                    os.close(self._saved_stderr)
+            os.close(saved)
 
     def device(self):
         return self.pycolmap.Device.cpu
 
-    @_locked
     def db(self, feat: tuple[int, bool], frames: list[int] | None = None) -> Path:
         """Database of this feature setting holding the features of `frames` (default: every frame);
         extracts only what is missing, so a quick pre-check on a few frames costs no extra work later."""
@@ -527,13 +504,11 @@ class _Scratch:
         self._matched.setdefault(feat, set())
         return path
 
-    @_locked
     def keypoints(self, feat: tuple[int, bool], i: int) -> np.ndarray:
         """(K, 2) keypoint pixel positions of frame i (COLMAP: pixel centre at +0.5)."""
         self.db(feat, [i])
         return self._keypoints[(feat, i)].astype(np.float64)  # held as COLMAP stores them (float32)
 
-    @_locked
     def match(self, feat: tuple[int, bool], pairs: list[tuple[int, int]]) -> None:
         """Match and geometrically verify the given frame pairs (skips pairs already matched)."""
         pc = self.pycolmap
@@ -560,7 +535,6 @@ class _Scratch:
         self._matched[feat].update(todo)
         self._read_verified(feat, todo)  # one database session for all of them (an open costs ~1 ms)
 
-    @_locked
     def _read_verified(self, feat: tuple[int, bool], pairs: list[tuple[int, int]]) -> None:
         db = self.pycolmap.Database.open(self.db(feat, sorted({i for pair in pairs for i in pair})))
         try:
@@ -577,7 +551,6 @@ class _Scratch:
         finally:
             db.close()
 
-    @_locked
     def verified(self, feat: tuple[int, bool], a: int, b: int) -> np.ndarray:
         """(M, 2) int keypoint indices (in a, in b) of the verified matches of an already matched pair."""
         key = (feat, a, b)
@@ -585,20 +558,10 @@ class _Scratch:
             self._read_verified(feat, [(a, b)])
         return self._matches[key]
 
-    @_locked
-    def mapping_database(self, feat: tuple[int, bool], path: Path, focal: float, known: bool = False) -> Path:
-        """A private copy at `path` of this feature setting's database, its shared camera set to the
-        initial `focal` (k1 back to 0), for one attempt's mapping: the attempt running beside it maps
-        from another focal, and COLMAP reads the camera from the database when it starts. known: a focal
-        the user gave, marked as a prior so that the mapper does not re-estimate it while registering."""
-        source = sqlite3.connect(self.db(feat))
-        target = sqlite3.connect(path)
-        try:
-            source.backup(target)  # sqlite's own copy: consistent whatever journal mode COLMAP left
-        finally:
-            target.close()
-            source.close()
-        db = self.pycolmap.Database.open(path)
+    def set_focal(self, feat: tuple[int, bool], focal: float, known: bool = False) -> None:
+        """Initial focal length of the shared camera before mapping (k1 back to 0). known: a focal the user
+        gave, marked as a prior so that the mapper does not re-estimate it while registering images."""
+        db = self.pycolmap.Database.open(self.db(feat))
         try:
             cam = db.read_all_cameras()[0]
             cam.params = np.array([focal, (self.w) / 2.0, (self.h) / 2.0, 0.0])
@@ -606,7 +569,6 @@ class _Scratch:
             db.update_camera(cam)
         finally:
             db.close()
-        return path
 
 
 # ---------------------------------------------------------------- parallax pre-check
@@ -786,11 +748,10 @@ def keyframe_windows(keys: list[int], max_keyframes: int, overlap: int) -> list[
     return [list(keys[a:b]) for a, b in zip(starts, ends)]
 
 
-def _map_keyframes(scratch: _Scratch, database: Path, keys: list[int], opts, options: SolveOptions,
+def _map_keyframes(scratch: _Scratch, oc: tuple[int, bool], keys: list[int], opts, options: SolveOptions,
                    out: Path, carried: Path | None = None) -> tuple[object | None, int]:
-    """Incremental mapping of these keyframes from `database` (the attempt's copy,
-    `_Scratch.mapping_database`), continuing the model in `carried` when given. Returns the largest
-    usable model (or None) and the number of models COLMAP made."""
+    """Incremental mapping of these keyframes (continuing the model in `carried`, when given). Returns the
+    largest usable model (or None) and the number of models COLMAP made."""
     pycolmap = import_pycolmap()
 
     opts.image_names = [_name(k) for k in keys]
@@ -801,7 +762,7 @@ def _map_keyframes(scratch: _Scratch, database: Path, keys: list[int], opts, opt
         out.mkdir(parents=True)
         pycolmap.set_random_seed(options.seed)
         with scratch.quiet():
-            return pycolmap.incremental_mapping(database, scratch.images, out, options=opts, **extra)
+            return pycolmap.incremental_mapping(scratch.db(oc), scratch.images, out, options=opts, **extra)
 
     def usable(ms: dict) -> dict:
         return {k: r for k, r in ms.items() if r.num_reg_images() >= 2 and r.num_points3D() >= 10}
@@ -919,13 +880,11 @@ def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, opt
     scratch.match(oc, sorted({pair for window in windows
                               for pair in keyframe_pairs(window, attempt.keyframe_neighbours, attempt.quadratic_pairs)}))
     known = options.focal_px is not None
-    work = scratch.root / f"sparse_{attempt.name}"
-    work.mkdir(parents=True, exist_ok=True)
-    database = scratch.mapping_database(oc, work / "database.db",
-                                        options.focal_px if known else attempt.focal_factor * max(w, h), known=known)
+    scratch.set_focal(oc, options.focal_px if known else attempt.focal_factor * max(w, h), known=known)
 
     opts = _mapper_options(attempt, options, len(windows[0]))
-    rec, n_models = _map_keyframes(scratch, database, windows[0], opts, options, work / "window0")
+    work = scratch.root / f"sparse_{attempt.name}"
+    rec, n_models = _map_keyframes(scratch, oc, windows[0], opts, options, work / "window0")
 
     def report(**kw) -> AttemptReport:
         base = dict(name=attempt.name, n_keyframes=len(keys), n_models=n_models, n_registered=0,
@@ -936,7 +895,6 @@ def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, opt
         return AttemptReport(**base)
 
     if rec is None:
-        database.unlink()
         return _Result(report())
     cam = next(iter(rec.cameras.values()))
     focal_radial, k1 = float(cam.params[0]), float(cam.params[3])
@@ -973,7 +931,7 @@ def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, opt
     for j, (before, window) in enumerate(zip(windows, windows[1:]), start=1):
         overlap = sorted(set(window) & set(before))
         carried = _carry_overlap(rec, overlap, work / f"carry{j}")
-        rec, _ = _map_keyframes(scratch, database, window, cont, options, work / f"window{j}", carried=carried)
+        rec, _ = _map_keyframes(scratch, oc, window, cont, options, work / f"window{j}", carried=carried)
         sim = None if rec is None else _overlap_similarity(res.poses, _model_poses(rec), overlap)
         if sim is None:
             break  # the frames after this window stay unregistered: the coverage check says so
@@ -981,7 +939,6 @@ def _run_attempt(scratch: _Scratch, attempt: Attempt, motion_px: np.ndarray, opt
         _collect_model(rec, res, model_frames, options, errors, sim)
         shutil.rmtree(work / f"window{j - 1}", ignore_errors=True)
         release_freed_memory()
-    database.unlink()  # a copy of the clip's features and matches: gone once the keyframes are mapped
     all_angles = np.concatenate(angles)
     tri = float(np.median(all_angles)) if len(all_angles) else 0.0
     del rec
@@ -1247,32 +1204,38 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
         motion = np.array([_median_motion(scratch, oc0, i, i + 1) for i in range(n - 1)])
 
         path_allowed = _path_allowed(parallax, options)
-        search = _Search(options, path_allowed)
-        # Two attempts that pass and agree end the search, so with two cores or more they run two at a
-        # time (one COLMAP thread each: its mapping and bundle adjustment barely use a second) and are
-        # taken in the order a one-core run takes them, so both choose the same pair.
-        cores = options.num_threads if options.num_threads > 0 else available_cores()
-        side_by_side = min(2, cores)
+        results: list[_Result] = []
+        comparisons: list[tuple[str, str, float, float]] = []
+        accepted: tuple[_Result, _Result, float, float] | None = None
+        consistent: list[tuple[_Result, _Result, float, float]] = []  # paths agree, focals within the spread
+        tried: list[Attempt] = []
         with progress.stage("cameras: solve", total=len(attempts) + 2) as tick:
             queue = list(attempts)
-            while queue and search.accepted is None:
-                batch = [queue.pop(0) for _ in range(min(side_by_side, len(queue)))]
-                tick.note(" + ".join(a.name for a in batch))
-                run_options = options if len(batch) == 1 else \
-                    dataclasses.replace(options, num_threads=max(1, cores // len(batch)))
-                ran = map_ordered(lambda a: _run_attempt(scratch, a, motion, run_options), batch, len(batch))
-                for attempt, res in zip(batch, ran):
-                    if search.accepted is None:
-                        search.add(attempt, res)
-                        tick.advance()
-                    else:
-                        log.info("attempt %s (run beside the deciding one) not needed: %s", attempt.name, res.report)
-                    release_freed_memory()  # COLMAP's freed mapping memory back to the OS
-                if not queue and search.accepted is None and len(search.tried) == len(attempts) \
-                        and options.focal_px is None:
-                    queue += _settled_attempts(search.results, search.tried, max(w, h))
-        results, tried, comparisons = search.results, search.tried, search.comparisons
-        accepted, consistent = search.accepted, search.consistent
+            while queue and accepted is None:
+                attempt = queue.pop(0)
+                tick.note(attempt.name)
+                res = _run_attempt(scratch, attempt, motion, options)
+                if not res.report.passed:  # never delivered: keep its report and path, not its points
+                    res.obs, res.points, res.colors = {}, res.points[:0], res.colors[:0]
+                release_freed_memory()  # COLMAP's freed mapping memory back to the OS before the next attempt
+                results.append(res)
+                tried.append(attempt)
+                tick.advance()
+                log.info("attempt %s: %s", attempt.name, res.report)
+                for other, other_attempt in zip(results[:-1], tried):
+                    if not (res.report.passed and other.report.passed
+                            and _independent(attempt, other_attempt, options.focal_px is not None)):
+                        continue
+                    frel = abs(res.report.focal - other.report.focal) / max(res.report.focal, other.report.focal)
+                    prel = _path_agreement(other, res)
+                    comparisons.append((other.report.name, res.report.name, frel, prel))
+                    if prel <= path_allowed:
+                        consistent.append((other, res, frel, prel))
+                    if frel <= options.focal_agreement and prel <= path_allowed:
+                        accepted = (other, res, frel, prel)
+                        break
+                if not queue and accepted is None and len(tried) == len(attempts) and options.focal_px is None:
+                    queue += _settled_attempts(results, tried, max(w, h))
         if accepted is None and not consistent:
             raise _failure(results, parallax, options, n, comparisons)
         a, b, frel, prel = accepted or min(consistent, key=lambda c: (c[2], c[3]))
@@ -1315,40 +1278,6 @@ def solve_cameras(frames: np.ndarray, masks: np.ndarray | None = None, fps: floa
         return _to_solve(best, n, w, h, fps, diag)
     finally:
         shutil.rmtree(root, ignore_errors=True)
-
-
-@dataclass
-class _Search:
-    """The attempts run so far, in the order they are taken, and what comparing them found (internal)."""
-
-    options: SolveOptions
-    path_allowed: float
-    results: list[_Result] = field(default_factory=list)
-    tried: list[Attempt] = field(default_factory=list)
-    comparisons: list[tuple[str, str, float, float]] = field(default_factory=list)  # (a, b, focal_rel, path_rel)
-    consistent: list[tuple[_Result, _Result, float, float]] = field(default_factory=list)  # paths agree
-    accepted: tuple[_Result, _Result, float, float] | None = None  # the pair that agrees on focal and path
-
-    def add(self, attempt: Attempt, res: _Result) -> None:
-        """Take one finished attempt and compare it with each independent one before it."""
-        if not res.report.passed:  # never delivered: keep its report and path, not its points
-            res.obs, res.points, res.colors = {}, res.points[:0], res.colors[:0]
-        self.results.append(res)
-        self.tried.append(attempt)
-        log.info("attempt %s: %s", attempt.name, res.report)
-        options = self.options
-        for other, other_attempt in zip(self.results[:-1], self.tried):
-            if not (res.report.passed and other.report.passed
-                    and _independent(attempt, other_attempt, options.focal_px is not None)):
-                continue
-            frel = abs(res.report.focal - other.report.focal) / max(res.report.focal, other.report.focal)
-            prel = _path_agreement(other, res)
-            self.comparisons.append((other.report.name, res.report.name, frel, prel))
-            if prel <= self.path_allowed:
-                self.consistent.append((other, res, frel, prel))
-            if frel <= options.focal_agreement and prel <= self.path_allowed:
-                self.accepted = (other, res, frel, prel)
-                return
 
 
 def _path_allowed(parallax: ParallaxCheck, options: SolveOptions) -> float:
