@@ -48,20 +48,18 @@ def test_motion_only_kept_when_steady_and_not_overlapping_learned():
     assert out.keypoint_image(0, radius=2)[12, 12] == 1
 
 
-def test_unexplained_motion_is_what_moves_beyond_the_people_found():
+def test_unexplained_motion_is_what_moves_apart_from_the_people_found():
     h, w = 60, 80
     person = _box(h, w, 10, 50, 5, 20)
     on_person = _box(h, w, 12, 48, 6, 18)  # motion on a detected person: explained
-    beside = _box(h, w, 10, 50, 10, 40)  # overlaps the person, but most of it lies beyond them
+    beside = _box(h, w, 10, 50, 10, 40)  # reaches beyond the person, but touches them (their shadow, a limb)
     apart = _box(h, w, 10, 50, 50, 65)
     speck = _box(h, w, 55, 57, 70, 72)
     regions = unexplained_motion([[Person(mask=person)], []],
                                  [[Person(mask=on_person), Person(mask=beside), Person(mask=apart), Person(mask=speck)],
-                                  [Person(mask=apart)]], h, w, min_area=0.02)
-    first = sorted((r.full() for r in regions[0]), key=lambda r: np.flatnonzero(r.any(0))[0])
-    assert len(first) == 2 and np.array_equal(first[1], apart)
-    assert np.array_equal(first[0], beside & ~dilate(person, 4))  # only the part no person explains
-    assert len(regions[1]) == 1 and np.array_equal(regions[1][0].full(), apart)  # nobody found: all of it
+                                  [Person(mask=beside)]], h, w, min_area=0.02)
+    assert len(regions[0]) == 1 and np.array_equal(regions[0][0].full(), apart)
+    assert len(regions[1]) == 1 and np.array_equal(regions[1][0].full(), beside)  # nobody found: all of it
 
 
 def test_gap_in_learned_is_filled_and_dilation_grows_by_radius():

@@ -165,9 +165,12 @@ def combine(results: Sequence[SourceResult], frames: Sequence[np.ndarray], param
 
 def unexplained_motion(people: Sequence[Sequence], motion: Sequence[Sequence], h: int, w: int,
                        min_area: float) -> list[list[BoxMask]]:
-    """Per frame, the parts of the motion source's regions (`motion[t]`: Person) that no person in
-    `people[t]` (grown by 4 px) covers, as `BoxMask`s (small for a long clip) of connected parts of at least
-    `min_area` x the frame: where something moves that the detector did not explain."""
+    """Per frame, the parts of the motion source's regions (`motion[t]`: Person) that stay apart from every
+    person in `people[t]` (beyond 6 px), as `BoxMask`s (small for a long clip) of connected parts of at least
+    `min_area` x the frame: where something moves that the detector did not explain. Parts that touch a
+    person found are left out: mostly that person's own shadow or limbs. Looking there too (tried) made
+    six times the crops (the demo clip: 118 a clip, 116 of them touching someone; +3-4 s per 60 frames) for
+    about twice the gain in mask IoU on `people_family` (docs/people.md)."""
     out = []
     for found, moving in zip(people, motion):
         regions: list[np.ndarray] = []
@@ -176,11 +179,15 @@ def unexplained_motion(people: Sequence[Sequence], motion: Sequence[Sequence], h
             for p in found:
                 covered |= p.mask
             covered = dilate(covered, 4)
+            near = dilate(covered, 2)
             rest = np.zeros((h, w), np.uint8)
             for p in moving:
                 rest |= (p.mask & ~covered).astype(np.uint8)
             n, comp, stats, _ = cv2.connectedComponentsWithStats(rest, connectivity=8)
-            regions = [BoxMask.of(comp == k) for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= min_area * h * w]
+            touching = np.zeros(n, bool)
+            touching[np.unique(comp[near & (rest > 0)])] = True
+            regions = [BoxMask.of(comp == k) for k in range(1, n)
+                       if stats[k, cv2.CC_STAT_AREA] >= min_area * h * w and not touching[k]]
         out.append(regions)
     return out
 
