@@ -251,17 +251,7 @@ class MediapipeSource:
             side = int(min(h, w, max(self.min_crop_px, self.crop_scale * max(rows[-1] - rows[0], cols[-1] - cols[0]))))
             cy, cx = (rows[0] + rows[-1]) // 2, (cols[0] + cols[-1]) // 2
             y0, x0 = int(np.clip(cy - side // 2, 0, h - side)), int(np.clip(cx - side // 2, 0, w - side))
-            crop = np.ascontiguousarray(painted[y0:y0 + side, x0:x0 + side])
-            for p in self._people(detector.detect(mp.Image(image_format=mp.ImageFormat.SRGB, data=crop)), side, side):
-                mask = np.zeros((h, w), bool)
-                mask[y0:y0 + side, x0:x0 + side] = p.mask
-                area = np.count_nonzero(mask)
-                if p.score < self.tile_min_score or not area or \
-                        np.count_nonzero(mask & hidden) > self.max_overlap * area or \
-                        np.count_nonzero(mask & region) < 0.25 * min(area, np.count_nonzero(region)):
-                    continue  # unsure, someone already found, or not who moves in this region
-                more.append(replace(p, mask=mask, joints=p.joints + np.array([x0, y0], np.float32)))
-                hidden |= cv2.dilate(mask.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+            more += self._square_people(detector, mp, painted, y0, x0, side, hidden, region)
         return more
 
     def _more_people(self, second, rgb: np.ndarray, found: list[Person], h: int, w: int) -> list[Person]:
@@ -297,15 +287,27 @@ class MediapipeSource:
         hidden, painted = self._paint_out(rgb, found, fill)
         more: list[Person] = []
         for x in np.linspace(0, w - h, int(np.ceil(w / h)) + 1).round().astype(int):
-            tile = np.ascontiguousarray(painted[:, x:x + h])
-            for p in self._people(detector.detect(mp.Image(image_format=mp.ImageFormat.SRGB, data=tile)), h, h):
-                mask = np.zeros((h, w), bool)
-                mask[:, x:x + h] = p.mask
-                if p.score < self.tile_min_score or not mask.any() or \
-                        np.count_nonzero(mask & hidden) > self.max_overlap * np.count_nonzero(mask):
-                    continue  # unsure, or someone already found (in an earlier pass or an overlapping tile)
-                more.append(replace(p, mask=mask, joints=p.joints + np.array([x, 0], np.float32)))
-                hidden |= cv2.dilate(mask.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+            more += self._square_people(detector, mp, painted, 0, int(x), h, hidden)
+        return more
+
+    def _square_people(self, detector, mp, painted: np.ndarray, y0: int, x0: int, side: int, hidden: np.ndarray,
+                       region: np.ndarray | None = None) -> list[Person]:
+        """The people the detector finds in the square of `painted` at (y0, x0), in frame coordinates, that
+        are sure (`tile_min_score`), not someone in `hidden` (the people found so far, grown; updated with
+        each find) and, when `region` is given, overlap it by a quarter of the smaller of the two."""
+        h, w = painted.shape[:2]
+        square = np.ascontiguousarray(painted[y0:y0 + side, x0:x0 + side])
+        more = []
+        for p in self._people(detector.detect(mp.Image(image_format=mp.ImageFormat.SRGB, data=square)), side, side):
+            mask = np.zeros((h, w), bool)
+            mask[y0:y0 + side, x0:x0 + side] = p.mask
+            area = np.count_nonzero(mask)
+            if p.score < self.tile_min_score or not area or np.count_nonzero(mask & hidden) > self.max_overlap * area \
+                    or (region is not None and
+                        np.count_nonzero(mask & region) < 0.25 * min(area, np.count_nonzero(region))):
+                continue  # unsure, someone already found, or not who moves in this region
+            more.append(replace(p, mask=mask, joints=p.joints + np.array([x0, y0], np.float32)))
+            hidden |= cv2.dilate(mask.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
         return more
 
     def _people(self, result, h: int, w: int) -> list[Person]:
