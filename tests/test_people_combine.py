@@ -189,7 +189,7 @@ def test_learned_source_finds_a_person_again_in_a_crop_where_something_moves():
     bare = _box(h, w, 10, 60, 10, 60) & ~dilate(gts[0], 20)
     source = MediapipeSource()
     nobody = _result("learned", [[], []], h, w)
-    again = source.find_again(frames, nobody, [[BoxMask.of(moving)], [BoxMask.of(bare)]], threads=2)
+    again = source.find_again(frames, nobody, [[BoxMask.of(moving)], [BoxMask.of(bare)]])
     assert len(again.people[0]) == 1 and again.people[0][0].source == "learned"
     found = again.people[0][0].mask
     assert (found & gts[0]).sum() / (found | gts[0]).sum() > 0.7

@@ -201,6 +201,15 @@ def _hashes(folder: Path) -> dict[str, str]:
     return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in _finished(folder)}
 
 
+def _as_from_a_terminal() -> None:
+    """In the child before exec: SIGINT and SIGTERM at their defaults and unblocked, as a command started
+    from a shell gets them (a test worker's process may hold either ignored or blocked, which a child
+    inherits: the interrupt test once saw a run ignore SIGINT and finish under the full parallel suite)."""
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("sig, stage, folder", [(signal.SIGINT, "parallax", "parallax"),
                                                 (signal.SIGTERM, "depth", "depth_engine")])
@@ -209,7 +218,8 @@ def test_interrupted_mid_stage_resumes_with_byte_identical_finished_frames(tmp_p
     video = clip.write_video(tmp_path / "walk.mp4")
     ws = tmp_path / "walk.mcfx"
     cmd = [sys.executable, "-m", "mcfx", "depth", str(video), "-o", str(ws), "--quiet", *FAST_DEPTH]
-    run = subprocess.Popen(cmd, env=mcfx_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    run = subprocess.Popen(cmd, env=mcfx_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           preexec_fn=_as_from_a_terminal)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and run.poll() is None and len(_finished(ws / folder)) < 3:
         time.sleep(0.02)
