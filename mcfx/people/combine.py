@@ -173,7 +173,7 @@ def unexplained_motion(people: Sequence[Sequence], motion: Sequence[Sequence], h
     about twice the gain in mask IoU on `people_family` (docs/people.md)."""
     out = []
     for found, moving in zip(people, motion):
-        regions: list[np.ndarray] = []
+        regions: list[BoxMask] = []
         if moving:
             covered = np.zeros((h, w), bool)
             for p in found:
