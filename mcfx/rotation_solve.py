@@ -75,12 +75,46 @@ def rotation_pairs(n: int, gaps: tuple[int, ...] = (1, 4, 8)) -> list[tuple[int,
     return [(i, i + g) for g in gaps for i in range(n - g)]
 
 
+def _unreached_frames(n: int, pairs) -> list[int]:
+    """Frames no chain of matched pairs links to frame 0 (a cut, or frames too blurred to match)."""
+    reached, todo = {0}, [0]
+    neighbours: dict[int, list[int]] = {}
+    for a, b in pairs:
+        neighbours.setdefault(a, []).append(b)
+        neighbours.setdefault(b, []).append(a)
+    while todo:
+        for j in neighbours.get(todo.pop(), []):
+            if j not in reached:
+                reached.add(j)
+                todo.append(j)
+    return [i for i in range(n) if i not in reached]
+
+
+def _chained_rotations(n: int, relative: dict[tuple[int, int], np.ndarray]) -> np.ndarray:
+    """(n, 3, 3) rotations from frame 0 along matched pairs (R_b = R_ab R_a), the shortest gaps first: the
+    consecutive pairs where they matched, a wider pair across a frame that did not match its neighbour."""
+    rotations: dict[int, np.ndarray] = {0: np.eye(3)}
+    for _ in range(n):
+        grown = False
+        for (a, b), R_ab in sorted(relative.items(), key=lambda item: item[0][1] - item[0][0]):
+            if a in rotations and b not in rotations:
+                rotations[b] = R_ab @ rotations[a]
+                grown = True
+            elif b in rotations and a not in rotations:
+                rotations[a] = R_ab.T @ rotations[b]
+                grown = True
+        if not grown:
+            break
+    return np.array([rotations[i] for i in range(n)])
+
+
 def solve_rotation_only(frames: np.ndarray, masks: np.ndarray | None = None, focal: float | None = None,
                         gaps: tuple[int, ...] = (1, 4, 8)) -> RotationSolve:
     """Focal (fitted unless given) and per-frame rotations of a purely rotating camera.
 
     Relative rotations of the pairs `rotation_pairs` are measured at the focal (Wahba on the verified
-    matches), chained from frame 0 through consecutive pairs, then all refined together (robust least
+    matches), chained from frame 0 through the matched pairs (consecutive ones first; a wider pair bridges a
+    frame that did not match its neighbour), then all refined together (robust least
     squares over the rotation vectors, frame 0 held)."""
     from scipy.optimize import least_squares
     from scipy.sparse import lil_matrix
@@ -92,20 +126,19 @@ def solve_rotation_only(frames: np.ndarray, masks: np.ndarray | None = None, foc
     n, h, w = frames.shape[:3]
     pairs = rotation_pairs(n, gaps)
     matches = {k: v for k, v in verified_matches(frames, masks, pairs).items() if len(v[0]) >= 8}
-    missing = [i for i in range(n - 1) if (i, i + 1) not in matches]
-    if missing:
-        raise McfxError(f"frames {missing[0]} and {missing[0] + 1} could not be matched (too little texture, "
-                        "blur or a cut)", "the rotation solve needs a continuous shot")
+    unreached = _unreached_frames(n, matches)
+    if unreached:
+        first = unreached[0]
+        raise McfxError(f"frame {first} could not be matched to frames before it (too little texture, blur or "
+                        "a cut)", "the rotation solve needs a continuous shot")
     if focal is None:
         wide = [v for (a, b), v in matches.items() if b - a == max(gaps)] or list(matches.values())
         focal = fit_rotation_only(wide, w, h).focal
     keys = sorted(matches)
     fit = fit_rotation_only([matches[k] for k in keys], w, h, focal=focal)
     relative = dict(zip(keys, fit.rotations))  # x_b ~ K R_ab K^-1 x_a, R_ab = R_b R_a^T
-    rotations = [np.eye(3)]
-    for i in range(n - 1):
-        rotations.append(relative[(i, i + 1)] @ rotations[-1])
-    rotvecs = Rotation.from_matrix(np.array(rotations[1:])).as_rotvec().ravel()
+    rotations = _chained_rotations(n, relative)
+    rotvecs = Rotation.from_matrix(rotations[1:]).as_rotvec().ravel()
     rel_inv = Rotation.from_matrix(np.array([relative[k] for k in keys])).inv()
     a_idx = np.array([a for a, _ in keys])
     b_idx = np.array([b for _, b in keys])

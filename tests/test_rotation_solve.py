@@ -20,6 +20,20 @@ def test_rotation_pairs_chain_the_clip_and_reach_wide():
     assert [(i, i + 1) for i in range(9)] == pairs[:9] and (5, 9) in pairs and (6, 10) not in pairs
 
 
+def test_a_frame_that_did_not_match_its_neighbour_is_chained_through_a_wider_pair():
+    from scipy.spatial.transform import Rotation
+
+    from mcfx.rotation_solve import _chained_rotations, _unreached_frames
+
+    truth = Rotation.from_euler("y", np.linspace(0, 20, 12)[:, None], degrees=True).as_matrix()
+    pairs = [p for p in rotation_pairs(12, gaps=(1, 4)) if p != (1, 2)]  # frames 1 and 2 did not match
+    relative = {(a, b): truth[b] @ truth[a].T for a, b in pairs}
+    assert _unreached_frames(12, relative) == []
+    np.testing.assert_allclose(_chained_rotations(12, relative), truth, atol=1e-12)
+    # a cut: nothing links frames 6.. to the frames before them
+    assert _unreached_frames(12, [p for p in pairs if p[0] >= 6 or p[1] < 6]) == list(range(6, 12))
+
+
 @pytest.mark.slow
 def test_a_generated_pan_gives_its_focal_and_rotations():
     clip = cached_clip(SceneConfig(n_frames=30, width=512, height=288, seed=4, camera_motion="rotation",
