@@ -6,8 +6,9 @@ The footage is one kind: a generated 120-frame hand-held clip (two walkers, one 
 512x288, the camera moving 1.5 m per 60 frames as in every generated clip). The short clip is its first
 60 frames; the long clip plays it forwards, backwards, forwards, ... (a person filming while walking up and
 down the room) until it has `--long` frames, without repeating a frame at the turns. Each clip runs as its own
-`mcfx depth` process, from scratch, one after the other in the same run; the table gives wall time, time per
-frame, peak resident memory (the process's maxrss) and the long/short ratios, plus each stage's time and
+`mcfx depth` process, from scratch, one after the other in the same run: the short clip before and after the
+long one (this machine's speed drifts by 20 % within minutes; the long clip is compared with the mean of the
+two short runs, and both are printed); the table gives wall time, time per frame, peak resident memory (the process's maxrss) and the long/short ratios, plus each stage's time and
 peak resident memory (`mcfx depth --json`'s `peak_rss_mb`: the high-water mark reset at the stage's start).
 """
 
@@ -57,6 +58,16 @@ def run_depth(video: Path, workspace: Path, threads: int | None) -> dict:
     return summary
 
 
+def _mean_run(a: dict, b: dict) -> dict:
+    """Two runs of the same clip as one: mean wall time and stage times, the higher peak memory."""
+    out = dict(a)
+    out["wall_s"] = (a["wall_s"] + b["wall_s"]) / 2
+    out["timings_s"] = {k: (v + b["timings_s"].get(k, v)) / 2 for k, v in a["timings_s"].items()}
+    out["process_peak_mb"] = max(a["process_peak_mb"], b["process_peak_mb"])
+    out["peak_rss_mb"] = {k: max(v, b.get("peak_rss_mb", {}).get(k, v)) for k, v in a.get("peak_rss_mb", {}).items()}
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=3)
@@ -71,21 +82,24 @@ def main() -> None:
     root = args.keep or Path(tempfile.mkdtemp(prefix="mcfx_scaling_"))
     root.mkdir(parents=True, exist_ok=True)
     rows = []
-    for n in (args.short, args.long):
+    for run, n in enumerate((args.short, args.long, args.short)):
         video = root / f"clip{n}.mp4"
-        with VideoWriter(video, config.fps, (config.width, config.height)) as writer:
-            for i in pingpong(len(clip.frames), n):
-                writer.write(clip.frames[i])
-        summary = run_depth(video, root / f"clip{n}.mcfx", args.threads)
+        if not video.exists():
+            with VideoWriter(video, config.fps, (config.width, config.height)) as writer:
+                for i in pingpong(len(clip.frames), n):
+                    writer.write(clip.frames[i])
+        summary = run_depth(video, root / f"clip{n}_run{run}.mcfx", args.threads)
         rows.append((n, summary))
         print(f"{n} frames: {summary['wall_s']:.1f} s, peak RSS {summary['process_peak_mb']:.0f} MB", file=sys.stderr)
-    (n0, s0), (n1, s1) = rows
+    (n0, before), (n1, s1), (_, after) = rows
+    s0 = _mean_run(before, after)
     print(f"### `mcfx depth` on {n0} and {n1} frames of one generated clip (seed {args.seed}, 512x288)\n")
     print("| frames | wall s | s/frame | peak RSS MB | registered | parallax coverage |\n|---|---|---|---|---|---|")
-    for n, s in rows:
-        print(f"| {n} | {s['wall_s']:.1f} | {s['wall_s'] / n:.2f} | {s['process_peak_mb']:.0f} | {s['registered']}/{n} | "
-              f"{s['parallax_coverage']:.1%} |")
-    print(f"\n{n1}/{n0} frames: time x{s1['wall_s'] / s0['wall_s']:.2f} (linear: x{n1 / n0:.1f}), "
+    for (n, s), label in zip(rows, ("before", "", "after")):
+        print(f"| {n}{f' ({label})' if label else ''} | {s['wall_s']:.1f} | {s['wall_s'] / n:.2f} | "
+              f"{s['process_peak_mb']:.0f} | {s['registered']}/{n} | {s['parallax_coverage']:.1%} |")
+    print(f"\n{n1}/{n0} frames (against the mean of the two {n0}-frame runs): "
+          f"time x{s1['wall_s'] / s0['wall_s']:.2f} (linear: x{n1 / n0:.1f}), "
           f"peak RSS x{s1['process_peak_mb'] / s0['process_peak_mb']:.2f}\n")
     stages = [k for k in s1["timings_s"] if k != "total"]
     print(f"| stage | {n0} frames s | {n1} frames s | ratio | {n0} frames peak MB | {n1} frames peak MB | ratio |\n"
