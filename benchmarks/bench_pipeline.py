@@ -1,14 +1,17 @@
 """`mcfx depth` stage by stage on a generated clip: seconds per stage and per frame, plus accuracy.
 
     python benchmarks/bench_pipeline.py [--clip seed3|demo] [--frames 60] [--size 512x288] [--threads N]
-                                        [--profile 25]
+                                        [--runs 3] [--profile 25]
 
 Prints a markdown table of every stage's wall time (from the pipeline's own progress timings) and the
 depth accuracy against the generator's exact ground truth (one scale for the whole clip), for the final
 `depth/` and for the engine's output before temporal fusion (`depth_engine/`), with temporal consistency
 for the next frame and for the frame 10 on. `--clip demo` is the README demo clip's scene
 (`examples/make_demo.py`), `seed3` another generated clip (two walkers, one person standing still). Timings on a
-shared 2-core machine are noisy: compare rows of one run, not numbers across runs. `--profile N` runs the
+shared 2-core machine are noisy (the same code's total drifted by 20 % within half an hour in session 10):
+compare rows of one run, not numbers across runs. `--runs N` runs the pipeline N times from scratch, one
+after the other, and gives each stage's median with every run's total (the accuracy tables are the last
+run's). `--profile N` runs the
 pipeline under cProfile and prints its N most expensive functions (own time) after the tables.
 """
 
@@ -39,6 +42,7 @@ def main() -> None:
     parser.add_argument("--clip", choices=("seed3", "demo"), default="seed3")
     parser.add_argument("--threads", type=int, default=None, help="cores for the run (default: all)")
     parser.add_argument("--profile", type=int, default=0, metavar="N", help="print the profile's top N entries")
+    parser.add_argument("--runs", type=int, default=1, help="pipeline runs from scratch (stage medians)")
     args = parser.parse_args()
     width, height = (int(v) for v in args.size.split("x"))
     if args.clip == "demo":
@@ -52,7 +56,10 @@ def main() -> None:
         profiler = cProfile.Profile() if args.profile else None
         if profiler:
             profiler.enable()
-        summary = run_depth(video, Path(tmp) / "ws", DepthOptions(engine=args.engine, threads=args.threads))
+        timings = []
+        for run in range(max(1, args.runs)):
+            summary = run_depth(video, Path(tmp) / f"ws{run}", DepthOptions(engine=args.engine, threads=args.threads))
+            timings.append(summary.timings_s)
         if profiler:
             profiler.disable()
         ws = Path(summary.workspace)
@@ -64,11 +71,14 @@ def main() -> None:
     pred = outputs["depth"]
     n = args.frames
     print(f"### `mcfx depth` on a generated clip ({n} frames, {width}x{height}, engine {summary.engine})\n")
-    print("| stage | seconds | s/frame |\n|---|---|---|")
-    for stage, seconds in summary.timings_s.items():
-        if ":" in stage:  # sub-steps reported by a stage itself
-            stage = f"&nbsp;&nbsp;{stage}"
-        print(f"| {stage} | {seconds:.1f} | {seconds / n:.2f} |")
+    runs = f" (median of {len(timings)} runs)" if len(timings) > 1 else ""
+    print(f"| stage | seconds{runs} | s/frame |\n|---|---|---|")
+    for stage in summary.timings_s:
+        seconds = float(np.median([t.get(stage, 0.0) for t in timings]))
+        label = f"&nbsp;&nbsp;{stage}" if ":" in stage else stage  # sub-steps reported by a stage itself
+        print(f"| {label} | {seconds:.1f} | {seconds / n:.2f} |")
+    if len(timings) > 1:
+        print("\nevery run's total: " + ", ".join(f"{t['total']:.1f} s" for t in timings))
     people = clip.person_ids > 0
     print(f"\nregistered {summary.registered}/{n}, focal {summary.focal_px:.0f} px (true {clip.K[0, 0]:.0f}), "
           f"parallax coverage {summary.parallax_coverage:.1%}\n")
