@@ -8,8 +8,8 @@ The footage is one kind: a generated 120-frame hand-held clip (two walkers, one 
 down the room) until it has `--long` frames, without repeating a frame at the turns. Each clip runs as its own
 `mcfx depth` process, from scratch, one after the other in the same run: the short clip before and after the
 long one (this machine's speed drifts by 20 % within minutes; the long clip is compared with the mean of the
-two short runs, and both are printed); the table gives wall time, time per frame, peak resident memory (the process's maxrss) and the long/short ratios, plus each stage's time and
-peak resident memory (`mcfx depth --json`'s `peak_rss_mb`: the high-water mark reset at the stage's start).
+two short runs, and both are printed); the table gives wall time, time per frame, peak resident memory
+(the process's maxrss) and the long/short ratios, plus each stage's time and peak resident memory (`mcfx depth --json`'s `peak_rss_mb`: the high-water mark reset at the stage's start).
 """
 
 from __future__ import annotations

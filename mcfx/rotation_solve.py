@@ -94,9 +94,10 @@ def _chained_rotations(n: int, relative: dict[tuple[int, int], np.ndarray]) -> n
     """(n, 3, 3) rotations from frame 0 along matched pairs (R_b = R_ab R_a), the shortest gaps first: the
     consecutive pairs where they matched, a wider pair across a frame that did not match its neighbour."""
     rotations: dict[int, np.ndarray] = {0: np.eye(3)}
+    by_gap = sorted(relative.items(), key=lambda item: item[0][1] - item[0][0])
     for _ in range(n):
         grown = False
-        for (a, b), R_ab in sorted(relative.items(), key=lambda item: item[0][1] - item[0][0]):
+        for (a, b), R_ab in by_gap:
             if a in rotations and b not in rotations:
                 rotations[b] = R_ab @ rotations[a]
                 grown = True
