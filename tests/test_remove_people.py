@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
 from mcfx.effects.remove_people import (
-    INPAINTED, NOT_HOLE, RemovePeopleParams, background_depth_estimate, fill_from_known, inpaint_only,
-    remove_people,
+    INPAINTED, NOT_HOLE, RemovePeopleParams, _consensus_pick, _missed_person, background_depth_estimate,
+    fill_from_known, inpaint_only, remove_people,
 )
 from mcfx.render import Renderer, create_context
 
@@ -88,6 +89,52 @@ def test_fill_source_map(removed):
         used = set(np.unique(fs[fs >= 0]).tolist())
         assert used == set(res.sources) and res.index not in used
         assert all(abs(s - res.index) <= 200 for s in used)
+
+
+def test_the_vote_takes_the_render_nearest_the_median():
+    wall = np.full((2, 3, 3), 100, np.uint8)
+    ghost = wall.copy()
+    ghost[0, 0] = 20  # one source shows a person part its mask missed at pixel (0, 0)
+    colors = [ghost, wall + 2, wall - 3, wall + 1]
+    valid = [np.ones((2, 3), bool) for _ in colors]
+    valid[3][1, 2] = valid[2][1, 2] = False  # (1, 2): only two renders see it, too few to vote
+    where = np.ones((2, 3), bool)
+    pick = _consensus_pick(colors, valid, where)
+    assert pick[0, 0] in (2, 3)  # the ghost is outvoted: 97 and 101 are nearest the median of 20, 102, 97, 101
+    assert pick[1, 2] == 0  # two renders: the first (nearest in time)
+    assert (_consensus_pick(colors[:2], valid[:2], where) == 0).all()  # fewer than three renders: the first
+
+
+def test_a_pixel_the_agreeing_renders_see_as_background_is_a_missed_person():
+    frame = np.full((2, 2, 3), 100, np.uint8)
+    frame[0, 0] = 30  # a part of the person the mask missed
+    frame[1, 1] = 40  # ... and where the renders disagree among themselves: not decided
+    renders = [np.full((2, 2, 3), v, np.uint8) for v in (101, 99, 102)]
+    renders[0][1, 1], renders[1][1, 1] = 10, 200
+    valid = [np.ones((2, 2), bool)] * 3
+    where = np.ones((2, 2), bool)
+    missed = _missed_person(frame, renders, valid, where, 20.0)
+    assert missed.tolist() == [[True, False], [False, False]]
+    assert not _missed_person(frame, renders, valid, np.zeros((2, 2), bool), 20.0).any()
+    assert not _missed_person(frame, renders[:2], valid[:2], where, 20.0).any()  # two renders cannot tell
+
+
+def test_masks_that_miss_the_outline_grow_onto_the_person(small_synth_clip, renderer):
+    """People masks eroded by 4 px (a detector that misses the outline): growing the hole where the
+    renders of other frames see background and the frame does not recovers much of what was missed, and
+    nothing farther than 3 px from the people."""
+    clip = small_synth_clip
+    truth = clip.person_ids > 0
+    eroded = np.stack([cv2.erode(m.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0 for m in truth])
+    runs = {grow: list(remove_people(renderer, clip.frames, clip.depth, clip.cameras, eroded,
+                                     RemovePeopleParams(grow=grow), indices=TARGETS)) for grow in (0, 24)}
+    for off, on in zip(runs[0], runs[24]):
+        t, person = off.index, truth[off.index]
+        cover_off, cover_on = ((r.hole & person).sum() / person.sum() for r in (off, on))
+        print(f"frame {t}: hole covers {cover_off:.2f} of the people without growing, {cover_on:.2f} with")
+        assert cover_on > cover_off + 0.15
+        assert (on.hole & ~(cv2.dilate(person.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0)).sum() == 0
+        assert psnr(on.image, clip.background[t], person) > psnr(off.image, clip.background[t], person) + 1.0
 
 
 def test_smaller_window_fills_less(small_synth_clip, renderer, removed):

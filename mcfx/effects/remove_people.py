@@ -48,6 +48,14 @@ class RemovePeopleParams:
     samples: int = 600  # hole points used to predict what a candidate sees
     inpaint_radius: int = 5
     color_match: bool = True  # per-source gain so exposure changes between frames do not show as patches
+    # Renders wanted per hole pixel: a pixel seen by several sources takes the one nearest their median
+    # colour, so a person part that a source's mask missed (a ghost seen by one source) is outvoted.
+    consensus: int = 3
+    # Within this many output pixels of the hole, a pixel that three or more agreeing renders see as
+    # background but that differs from them by more than grow_threshold (mean 8-bit level over the channels)
+    # joins the hole: a part of the person the mask missed (0 = off).
+    grow: int = 24
+    grow_threshold: float = 20.0
 
 
 @dataclass(frozen=True)
@@ -267,7 +275,7 @@ class PeopleRemover:
 
         # everything below works on the hole's bounding box (plus the colour-matching ring): renders
         # are cropped by shifting the principal point, so their cost follows the hole, not the frame
-        ring_full = _dilate(hole, 8)
+        ring_full = _dilate(hole, max(8, p.grow))
         ys, xs = np.nonzero(ring_full)
         y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
         K_crop = K_out.copy()
@@ -280,16 +288,18 @@ class PeopleRemover:
         person_zc, bg_zc = person_z[crop], bg_z[crop]
         out_c = frame_c.copy()
         fill_c = fill_source[crop]
-        filled = np.zeros(hole_c.shape, bool)
+        count = np.zeros(hole_c.shape, np.int32)  # valid renders per pixel
+        renders: list[tuple[int, np.ndarray, np.ndarray]] = []  # (source, colour, valid) per kept render
         n_hole = int(hole_c.sum())
-        sources: list[int] = []
+        need = max(1, p.consensus)
         unfilled = np.ones(len(pts_world), bool)
         sv, su = sv - y0, su - x0
         idle = 0  # renders in a row that added (almost) nothing: the predicted rest is not really visible
         cands = self.candidates(t)
         seen = np.stack([self._predict_seen(pts_world, s) for s in cands]) if cands else np.zeros((0, len(pts_world)), bool)
         tried = np.zeros(len(cands), bool)
-        while len(sources) < p.max_sources and idle < p.patience and (~filled & hole_c).sum() > p.done_fraction * n_hole:
+        while (len(renders) < p.max_sources and idle < p.patience
+               and (hole_c & (count < need)).sum() > p.done_fraction * n_hole):
             # the nearest untried candidate that sees a good share of what is still missing: at least
             # `relative_gain` of the best candidate's share, so one far frame that sees it all beats many
             # near frames that each see a sliver
@@ -303,20 +313,38 @@ class PeopleRemover:
                                                  K_crop, size)
             self.n_renders += 1
             usable = r.valid & ~r.person
-            ok = (usable & hole_c & ~filled
-                  & (r.depth >= person_zc * (1.0 - p.front_tolerance))
-                  & (r.depth >= bg_zc * (1.0 - p.background_tolerance)))
-            idle = idle + 1 if ok.sum() < 0.5 * p.min_gain * n_hole else 0
-            if ok.any():
+            behind = (usable & (r.depth >= person_zc * (1.0 - p.front_tolerance))
+                      & (r.depth >= bg_zc * (1.0 - p.background_tolerance)))
+            ok = behind & hole_c
+            wanted = ok & (count < need)
+            idle = idle + 1 if wanted.sum() < 0.5 * p.min_gain * n_hole else 0
+            if wanted.any():
                 color = r.color
                 if p.color_match:
                     same = usable & ring & (np.abs(np.log(np.maximum(r.depth, 1e-6) / person_zc)) < 0.05)
                     color = _match_gain(color, frame_c, same)
-                out_c[ok] = color[ok]
-                fill_c[ok] = s
-                filled |= ok
-                sources.append(s)
-            unfilled = (hole_c & ~filled)[sv, su]
+                renders.append((s, color, behind))
+                count += ok
+            unfilled = (hole_c & (count < need))[sv, su]
+        if p.grow > 0 and len(renders) >= 3:
+            near = _dilate(hole, p.grow)[crop] & ~hole_c
+            grown = _missed_person(frame_c, [c for _, c, _ in renders], [v for _, _, v in renders], near,
+                                   p.grow_threshold)
+            # only what touches the hole: a missed part of the person, not a difference elsewhere
+            n_parts, parts = cv2.connectedComponents((grown | hole_c).astype(np.uint8), connectivity=8)
+            touching = np.zeros(n_parts, bool)
+            touching[np.unique(parts[hole_c])] = True
+            grown &= touching[parts]
+            hole_c |= grown  # a view of `hole`: the result's hole includes them
+            count += grown
+        filled = hole_c & (count > 0)
+        if renders:
+            pick = _consensus_pick([c for _, c, _ in renders], [v & hole_c for _, _, v in renders], filled)
+            for j, (s, color, _) in enumerate(renders):
+                take = filled & (pick == j)
+                out_c[take] = color[take]
+                fill_c[take] = s
+        sources = [s for s, _, _ in renders]
         rest = hole_c & ~filled
         if rest.any():
             # Telea fills from the known pixels around it: the original surroundings and the filled part
@@ -325,6 +353,46 @@ class PeopleRemover:
         out = frame.copy()
         out[crop] = out_c
         return RemovedFrame(t, out, hole, fill_source, tuple(sources))
+
+
+def _consensus_pick(colors: list[np.ndarray], valid: list[np.ndarray], where: np.ndarray) -> np.ndarray:
+    """(h, w) int: per pixel of `where`, the index of the render whose colour is nearest the per-channel
+    median of the valid renders there (a real observed colour, not a blend); the first valid render where
+    there are fewer than three (two cannot outvote each other)."""
+    stack = np.stack(colors).astype(np.float32)  # (S, h, w, 3)
+    ok = np.stack(valid) & where[None]
+    first = np.argmax(ok, axis=0)
+    if len(colors) < 3:
+        return first
+    counted = ok.sum(0) >= 3
+    if not counted.any():
+        return first
+    sel = stack[:, counted]  # (S, M, 3)
+    v = ok[:, counted]
+    med = np.nanmedian(np.where(v[..., None], sel, np.nan), axis=0)  # (M, 3)
+    dist = np.where(v, np.abs(sel - med[None]).sum(-1), np.inf)
+    pick = first.copy()
+    pick[counted] = np.argmin(dist, axis=0)
+    return pick
+
+
+def _missed_person(frame: np.ndarray, colors: list[np.ndarray], valid: list[np.ndarray], where: np.ndarray,
+                   threshold: float) -> np.ndarray:
+    """(h, w) bool: pixels of `where` seen by >= 3 renders that agree among themselves (median deviation
+    under threshold / 2) while the frame differs from their median by more than `threshold` (mean over
+    the channels, 8-bit levels)."""
+    out = np.zeros(where.shape, bool)
+    ok = np.stack(valid) & where[None]
+    counted = ok.sum(0) >= 3
+    if not counted.any():
+        return out
+    sel = np.stack(colors).astype(np.float32)[:, counted]  # (S, M, 3)
+    v = ok[:, counted]
+    med = np.nanmedian(np.where(v[..., None], sel, np.nan), axis=0)  # (M, 3)
+    spread = np.nanmedian(np.where(v, np.abs(sel - med[None]).mean(-1), np.nan), axis=0)
+    differs = np.abs(frame[counted].astype(np.float32) - med).mean(-1) > threshold
+    out[counted] = differs & (spread < threshold / 2)
+    return out
 
 
 def _match_gain(color: np.ndarray, target: np.ndarray, pairs: np.ndarray, min_pixels: int = 50) -> np.ndarray:
