@@ -25,13 +25,25 @@ the final workspace (`people/`, `depth/`, `parallax/`) is compared with the clip
   `uncovered` the remaining static pixels, `people` true person pixels (share = the region's part of all
   pixels). si-full and si-hum: `mcfx.metrics.clip_metrics` with the true person masks (the project's and
   the paper's definitions; frames without people count as the official code counts them).
-- remove-people on every 10th frame: `mcfx.effects.remove_people.remove_people` called as
-  `mcfx remove-people` calls it (working-resolution frames decoded from the video, the workspace's depth
-  and cameras, registered frames as sources, default RemovePeopleParams) with the pipeline's masks
-  (`rp own`) and with the true masks (`rp true`, the fill alone), against `inpaint_only` (cv2.inpaint,
-  Telea) given the true masks; PSNR in the true person pixels against the clip's true background, mean over
-  frames with >= 50 such pixels; `from frames` the share of hole pixels filled from other frames. Without
-  an OpenGL context these columns are skipped and the reason printed.
+- remove-people on every 10th frame with >= 50 pixels of walking people: `mcfx.effects.remove_people.remove_people`
+  called as `mcfx remove-people` calls it by default (working-resolution frames decoded from the video, the
+  workspace's depth and cameras, registered frames as sources, default RemovePeopleParams, the default choice
+  of whom to remove: those who move when some stand still, `chosen_tracks`, and `keep_unseen_people`), so
+  people standing still stay as filmed and the score is the PSNR in the true pixels of the walking people
+  against the clip's true background (`rp own`, mean over frames); `rp true` the same with the true masks
+  (walkers removed, everyone kept out of the sources: the fill alone); `inpaint` cv2.inpaint (Telea) given
+  the walkers' true masks; `from frames` the share of hole pixels filled from other frames; `ring change`
+  how much the own run moved the PSNR of the background within 16 px of people (a hole grown onto the
+  background, a bad fill there: negative); `rp all` everyone in the own masks removed and inpainted where
+  unseen, scored in every true person's pixels (the measure of rows before session 11); `floor` the PSNR
+  of the decoded frame itself against the true background on pixels farther than 16 px from people (the
+  video codec's and the sensor noise's share: what a perfect copy of other frames would score).
+- insert behind people: the gift box (`examples/meshes/gift_box.glb`, 0.15 x its distance, no shadow) anchored
+  on the background behind a walker (the wall point behind the torso of the walker at their largest, taken
+  at the workspace's depth in the frame farthest from that one where no person covers it, as `mcfx insert
+  --at F:X,Y` does) and composited into every frame; `insert` the share of changed pixels that lie on true
+  person pixels (the issue's <= 2 %), with the workspace's depth and cameras and with the true ones. Without an OpenGL
+  context these columns are skipped and the reason printed.
 Rows are split into "tune" and "report" members, each ending with median / worst.
 
 Part "davis": the DAVIS 2016 clips in ../shared/data/davis2016 (annotation = the main person only) through
@@ -41,7 +53,8 @@ camera verdict and engine (a clip the parallax solve refuses gets the rotation s
 engine; its masks are measured all the same).
 
 Raw rows go to benchmarks/out/people_edges_<part>.jsonl; `--keep DIR` keeps each clip's video and workspace
-under DIR/<member or clip>/ (default: a temporary folder, deleted). Each member takes one pipeline run (1-3 min on two
+under DIR/<member or clip>/ (default: a temporary folder, deleted); `--reuse DIR` scores the family
+workspaces such a run left again without running the pipeline (changes to remove-people or the measures). Each member takes one pipeline run (1-3 min on two
 cores) plus the clip's generation (cached under tests/.cache) and the clean plates.
 """
 
@@ -68,6 +81,7 @@ FRAMES_OK = 0.95
 BOUNDARY_PX = 2.0
 BAND_PX = 7.0
 PLATE_STEP = 10
+RING_PX = 16  # the background next to people that a plate must not spoil
 REGIONS = ("covered", "uncovered", "band", "people")
 
 
@@ -157,25 +171,36 @@ def _psnr(a: np.ndarray, b: np.ndarray, region: np.ndarray) -> float:
     return float("inf") if err == 0 else float(10 * np.log10(255.0 ** 2 / err))
 
 
-def plates(ws, frames: np.ndarray, masks: np.ndarray, truth: np.ndarray, background: np.ndarray) -> dict:
+def plates(ws, frames: np.ndarray, masks: np.ndarray, ids: np.ndarray, moving: np.ndarray,
+           background: np.ndarray) -> dict:
     """Clean plates as `mcfx remove-people` makes them (see the module docstring)."""
-    from mcfx.effects.remove_people import inpaint_only, remove_people
+    from mcfx.cli.remove_people import _tracks_or_fail, chosen_tracks
+    from mcfx.effects.remove_people import inpaint_only, keep_unseen_people, remove_people, select_people
     from mcfx.pipeline import rotation_solve_from_json, still_verdict
 
-    targets = [t for t in range(0, len(frames), PLATE_STEP) if np.count_nonzero(truth[t]) >= 50]
+    truth = ids > 0
+    walkers = np.isin(ids, np.flatnonzero(moving) + 1)
+    targets = [t for t in range(0, len(frames), PLATE_STEP) if np.count_nonzero(walkers[t]) >= 50]
     out = {"plate_frames": len(targets)}
-    out["inpaint_true"] = float(np.mean([_psnr(inpaint_only(frames[t], truth[t]), background[t], truth[t])
+    out["inpaint_true"] = float(np.mean([_psnr(inpaint_only(frames[t], walkers[t]), background[t], walkers[t])
                                          for t in targets])) if targets else None
+    # what copying the decoded video perfectly would score: the codec's and the noise's error on the
+    # background far from people
+    far = [cv2.distanceTransform((~truth[t]).astype(np.uint8), cv2.DIST_L2, 3) > RING_PX for t in targets]
+    out["floor"] = float(np.mean([_psnr(frames[t], background[t], f) for t, f in zip(targets, far)])) if targets else None
     doc = ws.load_camera_json()
     depths = [ws.load_depth(i) for i in range(ws.n_frames)]
+    chosen = chosen_tracks(ws, ())  # the CLI's default: the people who move when some stand still
+    own_holes = None if chosen is None else [select_people(_tracks_or_fail(ws, i), chosen)
+                                             for i in range(ws.n_frames)]
     renderer = None
     try:
         if still_verdict(doc):  # a pan or a tripod shot: the CLI fills through the homographies
             from mcfx.effects.plate_rotation import remove_people_rotation
 
             pan = rotation_solve_from_json(doc)
-            run = lambda m: remove_people_rotation(frames, m, pan.cameras()[0].K, pan.rotations,  # noqa: E731
-                                                   indices=targets)
+            run = lambda m, holes: remove_people_rotation(frames, m, pan.cameras()[0].K,  # noqa: E731
+                                                          pan.rotations, indices=targets, holes=holes)
         else:
             from mcfx.render import Renderer, create_context
 
@@ -186,17 +211,87 @@ def plates(ws, frames: np.ndarray, masks: np.ndarray, truth: np.ndarray, backgro
                 return out
             cams = ws.load_cameras()
             registered = [bool(f.get("registered", True)) for f in doc["frames"]]
-            run = lambda m: remove_people(renderer, frames, depths, cams, m, indices=targets,  # noqa: E731
-                                          usable_sources=registered)
-        for label, use in (("own", masks), ("true", truth)):
-            results = list(run(use))
-            out[f"rp_{label}"] = float(np.mean([_psnr(r.image, background[r.index], truth[r.index])
+            run = lambda m, holes: remove_people(renderer, frames, depths, cams, m,  # noqa: E731
+                                                 indices=targets, usable_sources=registered, holes=holes)
+        # own: the CLI's default run; true: the true masks (walkers removed, everyone kept out of the
+        # sources), the fill alone; all: everyone in the own masks removed, scored on every true person
+        for label, use, holes, region, keep in (("own", masks, own_holes, walkers, True),
+                                                ("true", truth, walkers, walkers, True),
+                                                ("all", masks, None, truth, False)):
+            results = [keep_unseen_people(r, frames[r.index]) if keep else r for r in run(use, holes)]
+            out[f"rp_{label}"] = float(np.mean([_psnr(r.image, background[r.index], region[r.index])
                                                 for r in results])) if results else None
             hole = sum(r.hole_pixels for r in results)
             out[f"from_frames_{label}"] = sum(r.filled_from_frames for r in results) / hole if hole else None
+            if label == "own" and results:
+                # what the plate did to the background next to people (a hole grown too far, a bad fill)
+                before, after = [], []
+                for r in results:
+                    near = (cv2.distanceTransform((~truth[r.index]).astype(np.uint8), cv2.DIST_L2, 3)
+                            <= RING_PX) & ~truth[r.index]
+                    before.append(_psnr(frames[r.index], background[r.index], near))
+                    after.append(_psnr(r.image, background[r.index], near))
+                out["ring_change"] = float(np.mean(after) - np.mean(before))
     finally:
         if renderer is not None:
             renderer.release()
+    return out
+
+
+INSERT_MESH = Path(__file__).resolve().parents[1] / "examples" / "meshes" / "gift_box.glb"
+
+
+def insert_behind_people(ws, frames: np.ndarray, clip) -> dict:
+    """`mcfx insert` of the gift box on the background behind a walker: its share of changed pixels that
+    fall on true person pixels, with the workspace's depth and cameras (`insert own`) and with the true
+    ones (`insert true`: the object's own overlap with people, e.g. where it stands in front of someone)."""
+    from mcfx.effects.insert import anchor_from_depth, camera_up, insert_object, load_mesh, place_object
+    from mcfx.export import upsample_depth
+    from mcfx.geometry import project, transform_points
+    from mcfx.render import Renderer, create_context
+
+    ids, moving = clip.person_ids, clip.person_moving
+    walkers = [p + 1 for p in range(len(moving)) if moving[p]]
+    if not walkers:
+        return {}
+    # the walker at their largest, the wall behind their torso; then a frame where that wall point is free
+    t0, person = max(((t, k) for t in range(len(ids)) for k in walkers), key=lambda tk: (ids[tk[0]] == tk[1]).sum())
+    ys, xs = np.nonzero(ids[t0] == person)
+    v, u = int(np.median(ys)), int(np.median(xs))
+    true_cams = clip.cameras
+    z = float(clip.background_depth[t0][v, u])
+    point = transform_points(true_cams[t0].cam_to_world, np.linalg.solve(true_cams[t0].K, [u, v, 1.0]) * z)
+    h, w = ids.shape[1:]
+    free = []
+    for t in range(len(ids)):
+        uv, zz = project(transform_points(true_cams[t].world_to_cam, point[None]), true_cams[t].K)
+        x, y = np.round(uv[0]).astype(int)
+        if zz[0] > 0 and 8 <= x < w - 8 and 8 <= y < h - 8 and not (ids[t][y - 4:y + 5, x - 4:x + 5] > 0).any():
+            free.append((abs(t - t0), t, float(uv[0, 0]), float(uv[0, 1])))
+    if not free:
+        return {"insert_note": "the wall behind the walker is never free"}
+    _, t1, x1, y1 = max(free)
+    mesh = load_mesh(INSERT_MESH)
+    truth = ids > 0
+    out = {}
+    renderer = Renderer(create_context())
+    try:
+        for label, cams, depths in (("own", ws.load_cameras(), [ws.load_depth(i) for i in range(ws.n_frames)]),
+                                    ("true", true_cams, list(clip.depth))):
+            anchor = anchor_from_depth(depths[t1], cams[t1], x1, y1)
+            up = np.mean([camera_up(c) for c in cams], axis=0)
+            size = 0.15 * float(np.linalg.norm(anchor - cams[t1].center))
+            placement = place_object(mesh, anchor, up, cams[t1].center - anchor, size)
+            changed = inside = 0
+            for i, image in enumerate(insert_object(renderer, frames, depths, cams, mesh, placement, None,
+                                                    depth_upsample=upsample_depth)):
+                diff = (image != frames[i]).any(-1)
+                changed += int(diff.sum())
+                inside += int((diff & truth[i]).sum())
+            out[f"insert_{label}"] = inside / changed if changed else None
+            out[f"insert_changed_{label}"] = changed
+    finally:
+        renderer.release()
     return out
 
 
@@ -216,7 +311,7 @@ def _work_dir(keep: Path | None, name: str, prefix: str):
     return contextlib.nullcontext(str(folder))
 
 
-def family_row(member, keep: Path | None = None) -> dict:
+def family_row(member, keep: Path | None = None, reuse: Path | None = None) -> dict:
     from conftest import cached_clip
 
     from mcfx.errors import McfxError
@@ -230,16 +325,25 @@ def family_row(member, keep: Path | None = None) -> dict:
            "person_scale": cfg.person_scale, "travel_m": cfg.camera_travel,
            "generate_s": round(time.perf_counter() - t0, 1)}
     truth = clip.person_ids > 0
-    with _work_dir(keep, member.name, "bench_people_edges_") as tmp:
-        video = clip.write_video(Path(tmp) / "clip.mp4")
-        t0 = time.perf_counter()
-        try:
-            summary = run_depth(video, Path(tmp) / "ws", DepthOptions())
-        except McfxError as err:
-            row.update(verdict=f"refused: {err.problem}", seconds=round(time.perf_counter() - t0, 1))
-            return row
-        row.update(seconds=round(time.perf_counter() - t0, 1), verdict=summary.verdict, engine=summary.engine,
-                   parallax_coverage=summary.parallax_coverage)
+    import contextlib
+
+    reused = None if reuse is None else Path(reuse) / member.name
+    if reused is not None and not (reused / "ws" / "depth").is_dir():
+        raise SystemExit(f"--reuse {reuse}: no workspace {reused / 'ws'}; run with --keep {reuse} first")
+    with (_work_dir(keep, member.name, "bench_people_edges_") if reused is None
+          else contextlib.nullcontext(str(reused))) as tmp:
+        if reused is None:
+            video = clip.write_video(Path(tmp) / "clip.mp4")
+            t0 = time.perf_counter()
+            try:
+                summary = run_depth(video, Path(tmp) / "ws", DepthOptions())
+            except McfxError as err:
+                row.update(verdict=f"refused: {err.problem}", seconds=round(time.perf_counter() - t0, 1))
+                return row
+            row.update(seconds=round(time.perf_counter() - t0, 1), verdict=summary.verdict,
+                       engine=summary.engine, parallax_coverage=summary.parallax_coverage)
+        else:
+            row.update(verdict="reused")
         ws = Workspace.existing(Path(tmp) / "ws")
         n = ws.n_frames
         masks = np.stack([ws.load_people_mask(i) for i in range(n)])
@@ -264,7 +368,9 @@ def family_row(member, keep: Path | None = None) -> dict:
         row.update(mask_measures(masks, truth))
         row.update(depth_regions(est, clip.depth, truth, covered))
         t1 = time.perf_counter()
-        row.update(plates(ws, np.asarray(ws.frames()), masks, truth, clip.background))
+        row.update(plates(ws, np.asarray(ws.frames()), masks, clip.person_ids, clip.person_moving,
+                          clip.background))
+        row.update(insert_behind_people(ws, np.asarray(ws.frames()), clip))
         row["plates_s"] = round(time.perf_counter() - t1, 1)
     return row
 
@@ -289,7 +395,12 @@ DEPTH_COLUMNS = [(f"{r}_{s}", f"{r} {s}", ".3f", "high") for r in REGIONS for s 
 PLATE_COLUMNS = [("rp_own", "rp own (dB)", ".1f", "low"), ("rp_true", "rp true masks (dB)", ".1f", "low"),
                  ("inpaint_true", "cv2.inpaint true masks (dB)", ".1f", "low"),
                  ("rp_gain", "rp own - inpaint (dB)", "+.1f", "low"),
-                 ("from_frames_own", "from frames (own)", ".0%", "low"), ("plate_error", "note", None, None)]
+                 ("from_frames_own", "from frames (own)", ".0%", "low"),
+                 ("ring_change", f"ring {RING_PX} px change (dB)", "+.2f", "low"),
+                 ("rp_all", "rp all removed (dB)", ".1f", "low"),
+                 ("floor", "decoded frame vs background (dB)", ".1f", "low"),
+                 ("insert_own", "insert: changed px on people", ".1%", "high"),
+                 ("insert_true", "... true depth", ".1%", "high"), ("plate_error", "note", None, None)]
 
 
 def print_table(title: str, rows: list[dict], columns) -> None:
@@ -315,7 +426,7 @@ def print_table(title: str, rows: list[dict], columns) -> None:
             print(f"| **{label} ({split})** | | " + " | ".join(cells) + " |")
 
 
-def family_part(size: int, members: list[int] | None, keep: Path | None = None) -> None:
+def family_part(size: int, members: list[int] | None, keep: Path | None = None, reuse: Path | None = None) -> None:
     from mcfx.synth.family import people_family
 
     OUT.mkdir(exist_ok=True)
@@ -324,14 +435,14 @@ def family_part(size: int, members: list[int] | None, keep: Path | None = None) 
         for i, member in enumerate(people_family(size)):
             if members is not None and i not in members:
                 continue
-            row = family_row(member, keep)
+            row = family_row(member, keep, reuse)
             row["people_desc"] = f"{row['walkers']}+{row['frozen']} x{row['person_scale']:.2f}"
             if row.get("rp_own") is not None and row.get("inpaint_true") is not None:
                 row["rp_gain"] = row["rp_own"] - row["inpaint_true"]
             print(json.dumps(row), file=log, flush=True)
             print(f"{member.name}: {row['verdict']}, worst person {row.get('worst_person')}, IoU "
                   f"{_fmt(row.get('iou'))}, BF {_fmt(row.get('boundary_f'))}, band p90 {_fmt(row.get('band_p90'))}, "
-                  f"rp own {_fmt(row.get('rp_own'), '.1f')} dB ({row['seconds']} s pipeline, "
+                  f"rp own {_fmt(row.get('rp_own'), '.1f')} dB ({row.get('seconds', '-')} s pipeline, "
                   f"{row.get('plates_s', 0)} s plates)", file=sys.stderr, flush=True)
             rows.append(row)
     print_table("Masks: per-person recall (people taller than 40 px), IoU, boundary F", rows, MASK_COLUMNS)
@@ -409,10 +520,14 @@ def main() -> None:
     ap.add_argument("--davis", default=None,
                     help="comma-separated DAVIS clips (folders of ../shared/data/davis2016; default: all there)")
     ap.add_argument("--keep", type=Path, default=None, help="keep videos and workspaces under this folder")
+    ap.add_argument("--reuse", type=Path, default=None,
+                    help="score the family workspaces a --keep run left in this folder again, without re-running "
+                         "the pipeline (for changes to the measures or to remove-people only)")
     args = ap.parse_args()
     parts = set(args.part.split(","))
     if "family" in parts:
-        family_part(args.family_size, [int(x) for x in args.members.split(",")] if args.members else None, args.keep)
+        family_part(args.family_size, [int(x) for x in args.members.split(",")] if args.members else None, args.keep,
+                    args.reuse)
     if "davis" in parts:
         names = (args.davis.split(",") if args.davis else
                  sorted(p.name for p in DAVIS.iterdir() if (p / "JPEGImages").is_dir()) if DAVIS.is_dir() else [])
