@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from mcfx.effects.remove_people import (
-    INPAINTED, NOT_HOLE, RemovePeopleParams, _consensus_pick, _missed_person, background_depth_estimate,
+    INPAINTED, NOT_HOLE, RemovePeopleParams, _consensus_pick, _median_of_valid, _missed_person,
+    background_depth_estimate,
     fill_from_known, inpaint_only, remove_people,
 )
 from mcfx.render import Renderer, create_context
@@ -89,6 +90,16 @@ def test_fill_source_map(removed):
         used = set(np.unique(fs[fs >= 0]).tolist())
         assert used == set(res.sources) and res.index not in used
         assert all(abs(s - res.index) <= 200 for s in used)
+
+
+def test_median_of_the_valid_renders_matches_numpy():
+    rng = np.random.default_rng(0)
+    values = rng.normal(size=(7, 300, 3)).astype(np.float32)
+    valid = rng.random((7, 300)) < 0.5
+    valid[3] = True  # every column has one
+    expected = np.nanmedian(np.where(valid[..., None], values, np.nan), axis=0)
+    np.testing.assert_allclose(_median_of_valid(values, valid), expected, rtol=1e-6)
+    np.testing.assert_allclose(_median_of_valid(values[..., 0], valid), expected[..., 0], rtol=1e-6)
 
 
 def test_the_vote_takes_the_render_nearest_the_median():

@@ -355,6 +355,17 @@ class PeopleRemover:
         return RemovedFrame(t, out, hole, fill_source, tuple(sources))
 
 
+def _median_of_valid(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Per column, the median over the first axis of `values` (S, M, ...) where `valid` (S, M) holds (at
+    least one per column); a sort with the invalid ones last, faster than numpy's masked nanmedian."""
+    v = np.where(valid.reshape(valid.shape + (1,) * (values.ndim - 2)), values, np.inf)
+    v = np.sort(v, axis=0)
+    k = valid.sum(0).reshape((1, -1) + (1,) * (values.ndim - 2))
+    lo = np.take_along_axis(v, np.broadcast_to((k - 1) // 2, (1,) + v.shape[1:]), axis=0)[0]
+    hi = np.take_along_axis(v, np.broadcast_to(k // 2, (1,) + v.shape[1:]), axis=0)[0]
+    return 0.5 * (lo + hi)
+
+
 def _consensus_pick(colors: list[np.ndarray], valid: list[np.ndarray], where: np.ndarray) -> np.ndarray:
     """(h, w) int: per pixel of `where`, the index of the render whose colour is nearest the per-channel
     median of the valid renders there (a real observed colour, not a blend); the first valid render where
@@ -369,7 +380,7 @@ def _consensus_pick(colors: list[np.ndarray], valid: list[np.ndarray], where: np
         return first
     sel = stack[:, counted]  # (S, M, 3)
     v = ok[:, counted]
-    med = np.nanmedian(np.where(v[..., None], sel, np.nan), axis=0)  # (M, 3)
+    med = _median_of_valid(sel, v)  # (M, 3)
     dist = np.where(v, np.abs(sel - med[None]).sum(-1), np.inf)
     pick = first.copy()
     pick[counted] = np.argmin(dist, axis=0)
@@ -388,8 +399,8 @@ def _missed_person(frame: np.ndarray, colors: list[np.ndarray], valid: list[np.n
         return out
     sel = np.stack(colors).astype(np.float32)[:, counted]  # (S, M, 3)
     v = ok[:, counted]
-    med = np.nanmedian(np.where(v[..., None], sel, np.nan), axis=0)  # (M, 3)
-    spread = np.nanmedian(np.where(v, np.abs(sel - med[None]).mean(-1), np.nan), axis=0)
+    med = _median_of_valid(sel, v)  # (M, 3)
+    spread = _median_of_valid(np.abs(sel - med[None]).mean(-1), v)
     differs = np.abs(frame[counted].astype(np.float32) - med).mean(-1) > threshold
     out[counted] = differs & (spread < threshold / 2)
     return out
