@@ -8,8 +8,7 @@ import pytest
 
 from mcfx.effects.remove_people import (
     INPAINTED, NOT_HOLE, RemovePeopleParams, _consensus_pick, _median_of_valid, _missed_person,
-    background_depth_estimate,
-    fill_from_known, inpaint_only, remove_people,
+    background_depth_estimate, fill_from_known, inpaint_only, remove_people,
 )
 from mcfx.render import Renderer, create_context
 
