@@ -199,8 +199,8 @@ def plates(ws, frames: np.ndarray, masks: np.ndarray, ids: np.ndarray, moving: n
             from mcfx.effects.plate_rotation import remove_people_rotation
 
             pan = rotation_solve_from_json(doc)
-            run = lambda m, holes: remove_people_rotation(frames, m, pan.cameras()[0].K,  # noqa: E731
-                                                          pan.rotations, indices=targets, holes=holes)
+            run = lambda m, holes, missed: remove_people_rotation(frames, m, pan.cameras()[0].K,  # noqa: E731
+                                                                  pan.rotations, indices=targets, holes=holes)
         else:
             from mcfx.render import Renderer, create_context
 
@@ -211,14 +211,16 @@ def plates(ws, frames: np.ndarray, masks: np.ndarray, ids: np.ndarray, moving: n
                 return out
             cams = ws.load_cameras()
             registered = [bool(f.get("registered", True)) for f in doc["frames"]]
-            run = lambda m, holes: remove_people(renderer, frames, depths, cams, m,  # noqa: E731
-                                                 indices=targets, usable_sources=registered, holes=holes)
+            run = lambda m, holes, missed: remove_people(renderer, frames, depths, cams, m,  # noqa: E731
+                                                         indices=targets, usable_sources=registered, holes=holes,
+                                                         remove_missed=missed)
         # own: the CLI's default run; true: the true masks (walkers removed, everyone kept out of the
         # sources), the fill alone; all: everyone in the own masks removed, scored on every true person
-        for label, use, holes, region, keep in (("own", masks, own_holes, walkers, True),
-                                                ("true", truth, walkers, walkers, True),
-                                                ("all", masks, None, truth, False)):
-            results = [keep_unseen_people(r, frames[r.index]) if keep else r for r in run(use, holes)]
+        # (the true masks miss nobody: no search for missed people there)
+        for label, use, holes, missed, region, keep in (("own", masks, own_holes, True, walkers, True),
+                                                        ("true", truth, walkers, False, walkers, True),
+                                                        ("all", masks, None, True, truth, False)):
+            results = [keep_unseen_people(r, frames[r.index]) if keep else r for r in run(use, holes, missed)]
             out[f"rp_{label}"] = float(np.mean([_psnr(r.image, background[r.index], region[r.index])
                                                 for r in results])) if results else None
             hole = sum(r.hole_pixels for r in results)

@@ -137,7 +137,8 @@ def test_masks_that_miss_the_outline_grow_onto_the_person(small_synth_clip, rend
     truth = clip.person_ids > 0
     eroded = np.stack([cv2.erode(m.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0 for m in truth])
     runs = {grow: list(remove_people(renderer, clip.frames, clip.depth, clip.cameras, eroded,
-                                     RemovePeopleParams(grow=grow), indices=TARGETS)) for grow in (0, 24)}
+                                     RemovePeopleParams(grow=grow, missed_offsets=()), indices=TARGETS))
+            for grow in (0, 24)}
     for off, on in zip(runs[0], runs[24]):
         t, person = off.index, truth[off.index]
         cover_off, cover_on = ((r.hole & person).sum() / person.sum() for r in (off, on))
@@ -145,6 +146,31 @@ def test_masks_that_miss_the_outline_grow_onto_the_person(small_synth_clip, rend
         assert cover_on > cover_off + 0.15
         assert (on.hole & ~(cv2.dilate(person.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0)).sum() == 0
         assert psnr(on.image, clip.background[t], person) > psnr(off.image, clip.background[t], person) + 1.0
+
+
+def test_a_walker_the_masks_miss_altogether_is_found_and_removed(small_synth_clip, renderer):
+    """The second walker left out of every mask: frames 4 and 8 away, rendered into the frame, see the
+    background where he walks, so much of him joins the hole (with this 24-frame clip's offsets); the rest
+    of the frame stays as it was."""
+    clip = small_synth_clip
+    ids = clip.person_ids
+    masks = ids == 1
+    runs = {offsets: list(remove_people(renderer, clip.frames, clip.depth, clip.cameras, masks,
+                                        RemovePeopleParams(missed_offsets=offsets), indices=TARGETS))
+            for offsets in ((), (4, 8))}
+    for off, on in zip(runs[()], runs[(4, 8)]):
+        t, missed = off.index, ids[off.index] == 2
+        cover_off, cover_on = ((r.hole & missed).sum() / missed.sum() for r in (off, on))
+        print(f"frame {t}: the missed walker in the hole {cover_off:.2f} without the search, {cover_on:.2f} with")
+        assert cover_on > cover_off + 0.15
+        assert psnr(on.image, clip.background[t], missed) > psnr(off.image, clip.background[t], missed) + 1.0
+        people = cv2.dilate((ids[t] > 0).astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+        assert (on.hole & ~people).sum() <= 0.01 * on.hole.sum()
+    chosen_only = next(remove_people(renderer, clip.frames, clip.depth, clip.cameras, masks,
+                                     RemovePeopleParams(missed_offsets=(4, 8)), indices=[TARGETS[0]],
+                                     holes=masks, remove_missed=False))
+    missed = ids[TARGETS[0]] == 2  # only the chosen people removed: no search, he stays as without it
+    assert (chosen_only.hole & missed).sum() < (runs[()][0].hole & missed).sum() + 0.05 * missed.sum()
 
 
 def test_smaller_window_fills_less(small_synth_clip, renderer, removed):
@@ -273,7 +299,7 @@ def test_whom_to_remove_moving_by_default_when_someone_stands_still(tmp_path):
     import json
     from types import SimpleNamespace
 
-    from mcfx.cli.remove_people import chosen_tracks
+    from mcfx.cli.remove_people import chosen_tracks, removes_missed_people
     from mcfx.errors import McfxError
     from mcfx.people.base import MaskStack, PeopleResult, Person
     from mcfx.people.stage import tracks_json
@@ -292,6 +318,10 @@ def test_whom_to_remove_moving_by_default_when_someone_stands_still(tmp_path):
     with pytest.raises(McfxError, match="tracks.json"):
         chosen_tracks(ws, ("moving",))
     assert chosen_tracks(ws, ()) is None  # nothing known about who stands still: everyone
+    # people the masks missed are moving: removed with everyone or everyone moving, not with chosen ids
+    assert removes_missed_people(()) and removes_missed_people(("moving",)) and removes_missed_people(("all",))
+    assert not removes_missed_people(("2",)) and not removes_missed_people(("3:10,20",))
+    assert removes_missed_people(("2; moving",))
     (tmp_path / "people").mkdir()
     (tmp_path / "people" / "tracks.json").write_text(json.dumps(doc))
     assert chosen_tracks(ws, ()) == [2]

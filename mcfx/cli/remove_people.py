@@ -88,6 +88,13 @@ def moving_tracks(ws) -> tuple[list[int], list[int]]:
     return [t["id"] for t in tracks if not t["still"]], [t["id"] for t in tracks if t["still"]]
 
 
+def removes_missed_people(specs: tuple[str, ...]) -> bool:
+    """Whether people the masks missed (moving things other frames see past) are removed too: by default
+    and with "all" or "moving", not when only chosen track ids or pixels are."""
+    parts = [part.strip().lower() for spec in specs for part in spec.split(";") if part.strip()]
+    return not parts or any(part in ("all", "moving") for part in parts)
+
+
 def chosen_tracks(ws, specs: tuple[str, ...]) -> list[int] | None:
     """Track ids from --people values: None for everyone ("all"); "moving" is every person who does not
     stand still (the default when some do and someone moves; else everyone); an integer is a track id (the
@@ -219,7 +226,8 @@ def remove_people_command(clip, output, workspace, fps, window, max_sources, dil
         if pan is None:
             registered = [bool(f.get("registered", True)) for f in ws.load_camera_json()["frames"]]
             results = remove_people(renderer, frames, depths, cams, masks, params, progress=progress,
-                                    usable_sources=registered, holes=holes)
+                                    usable_sources=registered, holes=holes,
+                                    remove_missed=removes_missed_people(people_specs))
         else:
             (w, h), (sw, sh) = ws.working_size, ws.source_size
             K = scale_intrinsics(pan.cameras()[0].K, sw / w, sh / h)

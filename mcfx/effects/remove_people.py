@@ -56,6 +56,14 @@ class RemovePeopleParams:
     # joins the hole: a part of the person the mask missed (0 = off).
     grow: int = 24
     grow_threshold: float = 20.0
+    # People the masks missed altogether: up to `missed_sources` frames this many frames before and after
+    # (nearest first; the farther ones stand in at the clip's ends) are rendered into a frame, and where
+    # three of them agree on a background the frame does not show (as for `grow`), a person moved there.
+    # Such parts join that frame's mask as a source, and its hole when everyone or everyone moving is
+    # removed; a part touching no mask must cover `missed_min_area` of the frame (empty offsets = off).
+    missed_offsets: tuple[int, ...] = (10, 20, 30)
+    missed_sources: int = 4
+    missed_min_area: float = 0.0005
 
 
 @dataclass(frozen=True)
@@ -158,23 +166,27 @@ class PeopleRemover:
     frames: sequence of (H, W, 3) uint8 at the output resolution; depths: sequence of (h, w) float32 z-depth
     (> 0) at the cameras' resolution; cameras: sequence of Camera for (h, w); masks: sequence of person
     masks (bool or uint8 255 = person) at any resolution: everyone, so no person is copied from a source;
-    holes: the masks of the people to remove (default: masks, everyone).
+    holes: the masks of the people to remove (default: masks, everyone); remove_missed: whether people the
+    masks missed (`missed_people`) are removed too (default: when holes is None, everyone is removed).
     """
 
     def __init__(self, renderer: Renderer, frames: Sequence[np.ndarray], depths: Sequence[np.ndarray],
                  cameras: Sequence[Camera], masks: Sequence[np.ndarray], params: RemovePeopleParams | None = None,
                  heightfield_cache: int = 16, usable_sources: Sequence[bool] | None = None,
-                 holes: Sequence[np.ndarray] | None = None):
+                 holes: Sequence[np.ndarray] | None = None, remove_missed: bool | None = None):
         if not (len(frames) == len(depths) == len(cameras) == len(masks)):
             raise ValueError(f"frames/depths/cameras/masks differ in length: "
                              f"{len(frames)}/{len(depths)}/{len(cameras)}/{len(masks)}")
         self.renderer = renderer
         self.frames, self.depths, self.cameras, self.masks = frames, depths, cameras, masks
         self.holes = masks if holes is None else holes
+        self.remove_missed = holes is None if remove_missed is None else bool(remove_missed)
         self.params = params or RemovePeopleParams()
         self._proxies: dict[int, _Proxy] = {}
-        self._hf: OrderedDict[int, Heightfield] = OrderedDict()
+        self._hf: OrderedDict[tuple[int, bool], Heightfield] = OrderedDict()
         self._hf_cache = heightfield_cache
+        self._missed: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._missed_cache = 64
         # frames whose camera the solve did not register (interpolated poses) are never used as sources
         self.usable_sources = None if usable_sources is None else [bool(u) for u in usable_sources]
         self.n_renders = 0
@@ -198,21 +210,65 @@ class PeopleRemover:
             self._proxies[i] = _Proxy(coarse, person, K)
         return self._proxies[i]
 
-    def _heightfield(self, i: int) -> Heightfield:
-        if i in self._hf:
-            self._hf.move_to_end(i)
-            return self._hf[i]
+    def _heightfield(self, i: int, with_missed: bool = True) -> Heightfield:
+        """Frame i as a heightfield whose person pixels (its mask, dilated, and with_missed: the people its
+        mask missed) are never copied."""
+        key = (i, with_missed)
+        if key in self._hf:
+            self._hf.move_to_end(key)
+            return self._hf[key]
         depth = np.asarray(self.depths[i], dtype=np.float32)
         mask = _as_mask(self.masks[i])
+        if with_missed and self.params.missed_offsets:
+            mask = mask | _resize_mask(self.missed_people(i), (mask.shape[1], mask.shape[0]))
         # dilate in the mask's own pixels by the output dilation scaled to that resolution
         out_w = np.asarray(self.frames[i]).shape[1]
         r = int(np.ceil(self.params.source_dilate * mask.shape[1] / out_w))
         hf = self.renderer.heightfield(depth, self.cameras[i].K, np.asarray(self.frames[i]),
                                        person=_dilate(mask, r), max_stretch=self.params.max_stretch)
-        self._hf[i] = hf
+        self._hf[key] = hf
         while len(self._hf) > self._hf_cache:
             self._hf.popitem(last=False)[1].release()
         return hf
+
+    def missed_people(self, t: int) -> np.ndarray:
+        """(H, W) bool at the output resolution: moving people frame t's mask missed (see
+        `RemovePeopleParams.missed_offsets`); all False where fewer than three of those frames are usable."""
+        if t in self._missed:
+            self._missed.move_to_end(t)
+            return self._missed[t]
+        p = self.params
+        frame = np.asarray(self.frames[t])
+        H, W = frame.shape[:2]
+        mask = _resize_mask(_as_mask(self.masks[t]), (W, H))
+        found = np.zeros((H, W), bool)
+        others = [s for d in p.missed_offsets for s in (t - d, t + d) if 0 <= s < len(self.frames)
+                  and (self.usable_sources is None or self.usable_sources[s])][:p.missed_sources]
+        if len(others) >= 3:
+            cam_t = self.cameras[t]
+            h, w = np.asarray(self.depths[t]).shape
+            K_out = scale_intrinsics(cam_t.K, W / w, H / h)
+            colors, valid = [], []
+            for s in others:
+                # the plain masks here: the people missed in s are outvoted by the other renders
+                r = self.renderer.render_heightfield(self._heightfield(s, with_missed=False),
+                                                     relative_pose(self.cameras[s], cam_t), K_out, (W, H))
+                self.n_renders += 1
+                usable = r.valid & ~r.person
+                colors.append(_match_gain(r.color, frame, usable & ~mask) if p.color_match else r.color)
+                valid.append(usable)
+            found = _missed_person(frame, colors, valid, ~_dilate(mask, 1), p.grow_threshold)
+            found = cv2.morphologyEx(found.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
+            # a missed limb touches a mask; a missed person on their own must be big enough to be one
+            n, parts, stats, _ = cv2.connectedComponentsWithStats(found.astype(np.uint8), connectivity=8)
+            keep = stats[:, cv2.CC_STAT_AREA] >= p.missed_min_area * H * W
+            keep[np.unique(parts[_dilate(mask, 2) & found])] = True
+            keep[0] = False
+            found = keep[parts]
+        self._missed[t] = found
+        while len(self._missed) > self._missed_cache:
+            self._missed.popitem(last=False)
+        return found
 
     # -- one frame ----------------------------------------------------------------------------------
     def candidates(self, t: int) -> list[int]:
@@ -245,7 +301,10 @@ class PeopleRemover:
         p = self.params
         frame = np.asarray(self.frames[t])
         H, W = frame.shape[:2]
-        hole = _dilate(_resize_mask(_as_mask(self.holes[t]), (W, H)), p.dilate)
+        hole = _resize_mask(_as_mask(self.holes[t]), (W, H))
+        if self.remove_missed and p.missed_offsets:
+            hole = hole | self.missed_people(t)
+        hole = _dilate(hole, p.dilate)
         fill_source = np.full((H, W), NOT_HOLE, np.int32)
         if not hole.any():
             return RemovedFrame(t, frame.copy(), hole, fill_source, ())
@@ -427,14 +486,15 @@ def remove_people(
     progress: Progress | None = None,
     usable_sources: Sequence[bool] | None = None,
     holes: Sequence[np.ndarray] | None = None,
+    remove_missed: bool | None = None,
 ) -> Iterator[RemovedFrame]:
     """Yield a `RemovedFrame` for every index (default: all frames), in order. Shapes: see `PeopleRemover`;
     usable_sources: (N,) bool, frames allowed as sources (e.g. the solve's registered frames); holes: the
-    people to remove (default: everyone in masks; see `select_people`)."""
+    people to remove (default: everyone in masks; see `select_people`); remove_missed: see `PeopleRemover`."""
     progress = progress or Progress(quiet=True)
     indices = list(range(len(frames))) if indices is None else list(indices)
     remover = PeopleRemover(renderer, frames, depths, cameras, masks, params, usable_sources=usable_sources,
-                            holes=holes)
+                            holes=holes, remove_missed=remove_missed)
     try:
         with progress.stage("remove-people", total=len(indices)) as tick:
             for t in indices:
