@@ -187,6 +187,20 @@ class Heightfield:
         else:
             self._release()
 
+    def set_person(self, person: np.ndarray) -> None:
+        """Replace the person mask (bool / uint8 255 = person, any resolution) that renders report, e.g.
+        once more of the people in this view are known; the mesh and colours stay."""
+        pm = np.ascontiguousarray((np.asarray(person) > 0).astype(np.uint8) * 255)
+        with self._ctx:
+            if self._person_tex.size == (pm.shape[1], pm.shape[0]):
+                self._person_tex.write(pm.tobytes())
+            else:
+                filt = self._person_tex.filter
+                self._person_tex.release()
+                self._person_tex = self._ctx.texture((pm.shape[1], pm.shape[0]), 1, pm.tobytes(), alignment=1)
+                self._person_tex.filter = filt
+                self._person_tex.repeat_x = self._person_tex.repeat_y = False
+
     def _release(self) -> None:
         for obj in (self._vbo, self._color_tex, self._person_tex, *self._vaos, *self._ibos):
             if obj is not None:

@@ -172,7 +172,7 @@ class PeopleRemover:
 
     def __init__(self, renderer: Renderer, frames: Sequence[np.ndarray], depths: Sequence[np.ndarray],
                  cameras: Sequence[Camera], masks: Sequence[np.ndarray], params: RemovePeopleParams | None = None,
-                 heightfield_cache: int = 16, usable_sources: Sequence[bool] | None = None,
+                 heightfield_cache: int = 32, usable_sources: Sequence[bool] | None = None,
                  holes: Sequence[np.ndarray] | None = None, remove_missed: bool | None = None):
         if not (len(frames) == len(depths) == len(cameras) == len(masks)):
             raise ValueError(f"frames/depths/cameras/masks differ in length: "
@@ -183,7 +183,8 @@ class PeopleRemover:
         self.remove_missed = holes is None if remove_missed is None else bool(remove_missed)
         self.params = params or RemovePeopleParams()
         self._proxies: dict[int, _Proxy] = {}
-        self._hf: OrderedDict[tuple[int, bool], Heightfield] = OrderedDict()
+        self._hf: OrderedDict[int, Heightfield] = OrderedDict()
+        self._hf_with_missed: dict[int, bool] = {}  # whether a cached heightfield's mask has the missed people
         self._hf_cache = heightfield_cache
         self._missed: OrderedDict[int, np.ndarray] = OrderedDict()
         self._missed_cache = 64
@@ -210,25 +211,38 @@ class PeopleRemover:
             self._proxies[i] = _Proxy(coarse, person, K)
         return self._proxies[i]
 
-    def _heightfield(self, i: int, with_missed: bool = True) -> Heightfield:
-        """Frame i as a heightfield whose person pixels (its mask, dilated, and with_missed: the people its
-        mask missed) are never copied."""
-        key = (i, with_missed)
-        if key in self._hf:
-            self._hf.move_to_end(key)
-            return self._hf[key]
-        depth = np.asarray(self.depths[i], dtype=np.float32)
+    def _source_mask(self, i: int, with_missed: bool) -> np.ndarray:
+        """Frame i's person mask at its own resolution, dilated by the source margin (scaled to it), and
+        with_missed: with the people its mask missed."""
         mask = _as_mask(self.masks[i])
-        if with_missed and self.params.missed_offsets:
+        if with_missed:
             mask = mask | _resize_mask(self.missed_people(i), (mask.shape[1], mask.shape[0]))
-        # dilate in the mask's own pixels by the output dilation scaled to that resolution
         out_w = np.asarray(self.frames[i]).shape[1]
-        r = int(np.ceil(self.params.source_dilate * mask.shape[1] / out_w))
-        hf = self.renderer.heightfield(depth, self.cameras[i].K, np.asarray(self.frames[i]),
-                                       person=_dilate(mask, r), max_stretch=self.params.max_stretch)
-        self._hf[key] = hf
-        while len(self._hf) > self._hf_cache:
-            self._hf.popitem(last=False)[1].release()
+        return _dilate(mask, int(np.ceil(self.params.source_dilate * mask.shape[1] / out_w)))
+
+    def _heightfield(self, i: int, with_missed: bool = True) -> Heightfield:
+        """Frame i as a heightfield whose person pixels are never copied: its mask, and with_missed (when the
+        search is on) the people its mask missed. One heightfield per frame: its person mask is upgraded
+        in place once the missed people are known."""
+        with_missed = with_missed and bool(self.params.missed_offsets)
+        if with_missed:
+            self.missed_people(i)  # first: it renders other frames, which may evict frame i from the cache
+        if i in self._hf:
+            self._hf.move_to_end(i)
+        else:
+            depth = np.asarray(self.depths[i], dtype=np.float32)
+            self._hf[i] = self.renderer.heightfield(depth, self.cameras[i].K, np.asarray(self.frames[i]),
+                                                    person=self._source_mask(i, with_missed),
+                                                    max_stretch=self.params.max_stretch)
+            self._hf_with_missed[i] = with_missed
+            while len(self._hf) > self._hf_cache:
+                old, hf = self._hf.popitem(last=False)
+                hf.release()
+                self._hf_with_missed.pop(old, None)
+        hf = self._hf[i]
+        if with_missed and not self._hf_with_missed[i]:
+            hf.set_person(self._source_mask(i, True))
+            self._hf_with_missed[i] = True
         return hf
 
     def missed_people(self, t: int) -> np.ndarray:
@@ -238,21 +252,21 @@ class PeopleRemover:
             self._missed.move_to_end(t)
             return self._missed[t]
         p = self.params
-        frame = np.asarray(self.frames[t])
-        H, W = frame.shape[:2]
-        mask = _resize_mask(_as_mask(self.masks[t]), (W, H))
-        found = np.zeros((H, W), bool)
+        H, W = np.asarray(self.frames[t]).shape[:2]
+        # at the depth maps' resolution: a person is found as well there, and it costs far less at 4K
+        h, w = np.asarray(self.depths[t]).shape
+        frame = cv2.resize(np.asarray(self.frames[t]), (w, h), interpolation=cv2.INTER_AREA)
+        mask = _resize_mask(_as_mask(self.masks[t]), (w, h))
+        found = np.zeros((h, w), bool)
         others = [s for d in p.missed_offsets for s in (t - d, t + d) if 0 <= s < len(self.frames)
                   and (self.usable_sources is None or self.usable_sources[s])][:p.missed_sources]
         if len(others) >= 3:
             cam_t = self.cameras[t]
-            h, w = np.asarray(self.depths[t]).shape
-            K_out = scale_intrinsics(cam_t.K, W / w, H / h)
             colors, valid = [], []
             for s in others:
-                # the plain masks here: the people missed in s are outvoted by the other renders
+                # whatever masks the others have now: the people missed in them are outvoted
                 r = self.renderer.render_heightfield(self._heightfield(s, with_missed=False),
-                                                     relative_pose(self.cameras[s], cam_t), K_out, (W, H))
+                                                     relative_pose(self.cameras[s], cam_t), cam_t.K, (w, h))
                 self.n_renders += 1
                 usable = r.valid & ~r.person
                 colors.append(_match_gain(r.color, frame, usable & ~mask) if p.color_match else r.color)
@@ -261,10 +275,11 @@ class PeopleRemover:
             found = cv2.morphologyEx(found.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
             # a missed limb touches a mask; a missed person on their own must be big enough to be one
             n, parts, stats, _ = cv2.connectedComponentsWithStats(found.astype(np.uint8), connectivity=8)
-            keep = stats[:, cv2.CC_STAT_AREA] >= p.missed_min_area * H * W
+            keep = stats[:, cv2.CC_STAT_AREA] >= p.missed_min_area * h * w
             keep[np.unique(parts[_dilate(mask, 2) & found])] = True
             keep[0] = False
             found = keep[parts]
+        found = _resize_mask(found, (W, H))
         self._missed[t] = found
         while len(self._missed) > self._missed_cache:
             self._missed.popitem(last=False)
