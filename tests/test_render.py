@@ -114,11 +114,19 @@ def test_invalid_depth_and_person_flags(renderer):
     img = np.full((H, W, 3), 200, np.uint8)
     hf = renderer.heightfield(depth, K, img, person=person)
     out = renderer.render_heightfield(hf, np.eye(4), K, (W, H))
-    hf.release()
     assert not out.valid[11:19, 11:19].any() and out.valid[25:, :].all()
     assert out.person[30:40, 40:50].all()
     assert not out.person[:28].any() and not out.person[:, :38].any()
     assert out.person.sum() <= (14 * 14)  # at most a one-pixel dilation
+    # the mask replaced in place (same size, then another size): renders report the new one
+    moved = np.zeros((H, W), bool)
+    moved[2:8, 60:70] = True
+    hf.set_person(moved)
+    again = renderer.render_heightfield(hf, np.eye(4), K, (W, H))
+    assert again.person[2:8, 60:70].all() and not again.person[30:40, 40:50].any()
+    hf.set_person(np.ones((H // 2, W // 2), bool))
+    assert renderer.render_heightfield(hf, np.eye(4), K, (W, H)).person[out.valid].all()
+    hf.release()
 
 
 def test_texture_at_higher_resolution_than_depth(renderer):
