@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 import pytest
@@ -155,8 +157,11 @@ def test_a_walker_the_masks_miss_altogether_is_found_and_removed(small_synth_cli
     clip = small_synth_clip
     ids = clip.person_ids
     masks = ids == 1
+    # on this small clip he is found as small pieces (the grown hole spreads over him from them): removed
+    # when pieces of 0.05 % of the frame may be holes; the default asks 0.25 % of pieces touching no mask
+    params = RemovePeopleParams(missed_offsets=(4, 8), missed_hole_area=0.0005)
     runs = {offsets: list(remove_people(renderer, clip.frames, clip.depth, clip.cameras, masks,
-                                        RemovePeopleParams(missed_offsets=offsets), indices=TARGETS))
+                                        replace(params, missed_offsets=offsets), indices=TARGETS))
             for offsets in ((), (4, 8))}
     for off, on in zip(runs[()], runs[(4, 8)]):
         t, missed = off.index, ids[off.index] == 2
@@ -166,11 +171,12 @@ def test_a_walker_the_masks_miss_altogether_is_found_and_removed(small_synth_cli
         assert psnr(on.image, clip.background[t], missed) > psnr(off.image, clip.background[t], missed) + 1.0
         people = cv2.dilate((ids[t] > 0).astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
         assert (on.hole & ~people).sum() <= 0.01 * on.hole.sum()
-    chosen_only = next(remove_people(renderer, clip.frames, clip.depth, clip.cameras, masks,
-                                     RemovePeopleParams(missed_offsets=(4, 8)), indices=[TARGETS[0]],
-                                     holes=masks, remove_missed=False))
-    missed = ids[TARGETS[0]] == 2  # only the chosen people removed: no search, he stays as without it
-    assert (chosen_only.hole & missed).sum() < (runs[()][0].hole & missed).sum() + 0.05 * missed.sum()
+    missed = ids[TARGETS[0]] == 2
+    for kept in (next(remove_people(renderer, clip.frames, clip.depth, clip.cameras, masks, params,
+                                    indices=[TARGETS[0]], holes=masks, remove_missed=False)),  # chosen people only
+                 next(remove_people(renderer, clip.frames, clip.depth, clip.cameras, masks,
+                                    RemovePeopleParams(missed_offsets=(4, 8)), indices=[TARGETS[0]]))):  # pieces too small
+        assert (kept.hole & missed).sum() < (runs[()][0].hole & missed).sum() + 0.05 * missed.sum()
 
 
 def test_smaller_window_fills_less(small_synth_clip, renderer, removed):

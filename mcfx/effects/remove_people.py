@@ -60,10 +60,13 @@ class RemovePeopleParams:
     # (nearest first; the farther ones stand in at the clip's ends) are rendered into a frame, and where
     # three of them agree on a background the frame does not show (as for `grow`), a person moved there.
     # Such parts join that frame's mask as a source, and its hole when everyone or everyone moving is
-    # removed; a part touching no mask must cover `missed_min_area` of the frame (empty offsets = off).
+    # removed. A part touching no mask is kept out of the sources when it covers `missed_min_area` of the
+    # frame, and removed only when it covers `missed_hole_area`, about a person 40 px tall at 512x288
+    # (smaller ones were swaying grass on real footage; empty offsets = off).
     missed_offsets: tuple[int, ...] = (10, 20, 30)
     missed_sources: int = 4
     missed_min_area: float = 0.0005
+    missed_hole_area: float = 0.0025
 
 
 @dataclass(frozen=True)
@@ -186,7 +189,7 @@ class PeopleRemover:
         self._hf: OrderedDict[int, Heightfield] = OrderedDict()
         self._hf_with_missed: dict[int, bool] = {}  # whether a cached heightfield's mask has the missed people
         self._hf_cache = heightfield_cache
-        self._missed: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._missed: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
         self._missed_cache = 64
         # frames whose camera the solve did not register (interpolated poses) are never used as sources
         self.usable_sources = None if usable_sources is None else [bool(u) for u in usable_sources]
@@ -245,12 +248,13 @@ class PeopleRemover:
             self._hf_with_missed[i] = True
         return hf
 
-    def missed_people(self, t: int) -> np.ndarray:
+    def missed_people(self, t: int, removable: bool = False) -> np.ndarray:
         """(H, W) bool at the output resolution: moving people frame t's mask missed (see
-        `RemovePeopleParams.missed_offsets`); all False where fewer than three of those frames are usable."""
+        `RemovePeopleParams.missed_offsets`), to keep out of the sources, or removable: those big enough
+        or close enough to a person to remove; all False where fewer than three of those frames are usable."""
         if t in self._missed:
             self._missed.move_to_end(t)
-            return self._missed[t]
+            return self._missed[t][int(removable)]
         p = self.params
         H, W = np.asarray(self.frames[t]).shape[:2]
         # at the depth maps' resolution: a person is found as well there, and it costs far less at 4K
@@ -275,15 +279,19 @@ class PeopleRemover:
             found = cv2.morphologyEx(found.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
             # a missed limb touches a mask; a missed person on their own must be big enough to be one
             n, parts, stats, _ = cv2.connectedComponentsWithStats(found.astype(np.uint8), connectivity=8)
-            keep = stats[:, cv2.CC_STAT_AREA] >= p.missed_min_area * h * w
-            keep[np.unique(parts[_dilate(mask, 2) & found])] = True
-            keep[0] = False
-            found = keep[parts]
-        found = _resize_mask(found, (W, H))
-        self._missed[t] = found
+            touching = np.zeros(n, bool)
+            touching[np.unique(parts[_dilate(mask, 2) & found])] = True
+            area = stats[:, cv2.CC_STAT_AREA]
+            keep = touching | (area >= p.missed_min_area * h * w)
+            remove = touching | (area >= p.missed_hole_area * h * w)
+            keep[0] = remove[0] = False
+            found, to_remove = keep[parts], remove[parts]
+        else:
+            to_remove = found
+        self._missed[t] = (_resize_mask(found, (W, H)), _resize_mask(to_remove, (W, H)))
         while len(self._missed) > self._missed_cache:
             self._missed.popitem(last=False)
-        return found
+        return self._missed[t][int(removable)]
 
     # -- one frame ----------------------------------------------------------------------------------
     def candidates(self, t: int) -> list[int]:
@@ -318,7 +326,7 @@ class PeopleRemover:
         H, W = frame.shape[:2]
         hole = _resize_mask(_as_mask(self.holes[t]), (W, H))
         if self.remove_missed and p.missed_offsets:
-            hole = hole | self.missed_people(t)
+            hole = hole | self.missed_people(t, removable=True)
         hole = _dilate(hole, p.dilate)
         fill_source = np.full((H, W), NOT_HOLE, np.int32)
         if not hole.any():
