@@ -18,6 +18,7 @@ One `Renderer` owns one GL context's programs and framebuffers; create the conte
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -191,7 +192,7 @@ class Heightfield:
         """Replace the person mask (bool / uint8 255 = person, any resolution) that renders report, e.g.
         once more of the people in this view are known; the mesh and colours stay."""
         pm = np.ascontiguousarray((np.asarray(person) > 0).astype(np.uint8) * 255)
-        with self._ctx:
+        with self._ctx if self._ctx is not None else contextlib.nullcontext():  # as release() does
             if self._person_tex.size == (pm.shape[1], pm.shape[0]):
                 self._person_tex.write(pm.tobytes())
             else:
