@@ -370,9 +370,9 @@ def family_row(member, keep: Path | None = None, reuse: Path | None = None) -> d
         row.update(mask_measures(masks, truth))
         row.update(depth_regions(est, clip.depth, truth, covered))
         t1 = time.perf_counter()
-        row.update(plates(ws, np.asarray(ws.frames()), masks, clip.person_ids, clip.person_moving,
-                          clip.background))
-        row.update(insert_behind_people(ws, np.asarray(ws.frames()), clip))
+        frames = np.asarray(ws.frames())  # decoded once for the plates and the insert
+        row.update(plates(ws, frames, masks, clip.person_ids, clip.person_moving, clip.background))
+        row.update(insert_behind_people(ws, frames, clip))
         row["plates_s"] = round(time.perf_counter() - t1, 1)
     return row
 
