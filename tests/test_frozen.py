@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from mcfx.geometry import Camera
 from mcfx.people.base import PeopleContext, Person
@@ -79,3 +80,55 @@ def test_a_frozen_person_lost_and_found_again_under_new_track_ids_is_one_still_p
         assert not any(p.track_id in (0, 3) and p.track_id != track for p in out[t])
         assert sum(p.track_id in (1, 4) for p in out[t]) == (1 if t < 5 or t >= 20 else 0)
         assert sum(p.track_id == 5 for p in out[t]) == (1 if t >= 10 else 0)
+
+
+@pytest.mark.parametrize("swap", [22, 12])
+def test_a_walker_who_takes_a_still_persons_track_id_is_split_off_and_moves(swap):
+    """The walker passes the frozen person and their detection carries the still track's id on from frame
+    `swap` (the tracker matched it by overlap), while the frozen person is found again as track 2 from
+    frame swap + 2: the walker's sightings leave the still track (they move: remove-people's default takes
+    them out) and the frozen person stays in every frame. With the swap at frame 12 most of the track's
+    sightings are the walker's: the still part is the run of sightings the reference lands on."""
+    cams = [_camera(t) for t in range(N)]
+    depth = [np.full((H, W), Z, np.float32) for _ in range(N)]
+    c_ep = [np.ones((H, W), np.float32) for _ in range(N)]
+
+    def walker(t: int) -> np.ndarray:  # 2 px a frame across the image: at the frozen person's place at `swap` - 2
+        m = np.zeros((H, W), bool)
+        x = 30 + 2 * (t - swap + 2) + int(round(-0.02 * t * K[0, 0] / Z))
+        if x < W:
+            m[20:45, max(x, 0):x + 10] = True
+        return m
+
+    tracked = []
+    for t in range(N):
+        people = []
+        if t < swap:
+            people.append(Person(mask=_box(30, t), track_id=0))
+        elif t >= swap + 1:
+            people.append(Person(mask=_box(30, t), track_id=2))
+        if walker(t).any():
+            people.append(Person(mask=walker(t), track_id=1 if t < swap else 0))
+        tracked.append(people)
+    context = PeopleContext(epipolar_confidence=c_ep, cameras=cams, scene_depth=depth)
+    still = set(still_people(tracked, context))
+    assert len(still) == 1
+    out = extend_frozen_people(tracked, context)
+    for t in range(N):
+        frozen = np.zeros((H, W), bool)
+        for p in out[t]:
+            if p.track_id in still:
+                frozen |= p.mask
+        truth = _box(30, t)
+        if not swap - 2 <= t <= swap + 1:  # where the walker overlaps them, the merged detection stands
+            assert (frozen & truth).sum() >= 0.8 * truth.sum(), t
+        if t >= swap + 4 and walker(t).any():  # the walker is clear of the frozen person: none of them is still
+            others = np.zeros((H, W), bool)
+            for p in out[t]:
+                if p.track_id not in still:
+                    others |= p.mask
+            assert (others & walker(t)).sum() >= 0.8 * walker(t).sum(), t
+            assert not (frozen & walker(t) & ~truth).any(), t
+    # the walker's split-off sightings, clear of the frozen person, form one track of their own
+    split_ids = {p.track_id for f in out[swap + 4:] for p in f if p.source.endswith("+split")}
+    assert len(split_ids) == 1 and not split_ids & still
