@@ -81,7 +81,7 @@ def test_motion_source_on_the_parallax_stage_output(small_synth_clip, tmp_path):
     stage.finish()
     parallax.run_workspace_stage(ws)
     summary = run_workspace_stage(ws, sources=("motion",), params=CombineParams(dilate_px=0))
-    assert summary["sources"] == ["motion"]
+    assert summary["sources"] == ["motion", "views"]  # views: what other frames' static scene does not explain
     masks = np.stack([ws.load_people_mask(i) for i in range(n)])
     people = clip.person_ids > 0
     ious = [(m & g).sum() / max(1, (m | g).sum()) for m, g in zip(masks, people)]

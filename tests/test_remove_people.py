@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 from mcfx.effects.remove_people import (
-    INPAINTED, NOT_HOLE, RemovePeopleParams, _consensus_pick, _median_of_valid, _missed_person,
+    INPAINTED, NOT_HOLE, RemovePeopleParams, _consensus_pick,
     background_depth_estimate, fill_from_known, inpaint_only, remove_people,
 )
+from mcfx.people.views import median_of_valid, unexplained_by_views
 from mcfx.render import Renderer, create_context
 
 TARGETS = [4, 12, 19]
@@ -99,8 +100,8 @@ def test_median_of_the_valid_renders_matches_numpy():
     valid = rng.random((7, 300)) < 0.5
     valid[3] = True  # every column has one
     expected = np.nanmedian(np.where(valid[..., None], values, np.nan), axis=0)
-    np.testing.assert_allclose(_median_of_valid(values, valid), expected, rtol=1e-6)
-    np.testing.assert_allclose(_median_of_valid(values[..., 0], valid), expected[..., 0], rtol=1e-6)
+    np.testing.assert_allclose(median_of_valid(values, valid), expected, rtol=1e-6)
+    np.testing.assert_allclose(median_of_valid(values[..., 0], valid), expected[..., 0], rtol=1e-6)
 
 
 def test_the_vote_takes_the_render_nearest_the_median():
@@ -117,7 +118,7 @@ def test_the_vote_takes_the_render_nearest_the_median():
     assert (_consensus_pick(colors[:2], valid[:2], where) == 0).all()  # fewer than three renders: the first
 
 
-def test_a_pixel_the_agreeing_renders_see_as_background_is_a_missed_person():
+def test_a_pixel_the_agreeing_renders_see_as_background_is_aunexplained_by_views():
     frame = np.full((2, 2, 3), 100, np.uint8)
     frame[0, 0] = 30  # a part of the person the mask missed
     frame[1, 1] = 40  # ... and where the renders disagree among themselves: not decided
@@ -125,10 +126,10 @@ def test_a_pixel_the_agreeing_renders_see_as_background_is_a_missed_person():
     renders[0][1, 1], renders[1][1, 1] = 10, 200
     valid = [np.ones((2, 2), bool)] * 3
     where = np.ones((2, 2), bool)
-    missed = _missed_person(frame, renders, valid, where, 20.0)
+    missed = unexplained_by_views(frame, renders, valid, where, 20.0)
     assert missed.tolist() == [[True, False], [False, False]]
-    assert not _missed_person(frame, renders, valid, np.zeros((2, 2), bool), 20.0).any()
-    assert not _missed_person(frame, renders[:2], valid[:2], where, 20.0).any()  # two renders cannot tell
+    assert not unexplained_by_views(frame, renders, valid, np.zeros((2, 2), bool), 20.0).any()
+    assert not unexplained_by_views(frame, renders[:2], valid[:2], where, 20.0).any()  # two renders cannot tell
 
 
 def test_masks_that_miss_the_outline_grow_onto_the_person(small_synth_clip, renderer):

@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 
 from mcfx.geometry import Camera, backproject, project, relative_pose, scale_intrinsics, transform_points
+from mcfx.people.views import median_of_valid, unexplained_by_views
 from mcfx.progress import Progress
 from mcfx.render import Heightfield, Renderer
 
@@ -275,7 +276,7 @@ class PeopleRemover:
                 usable = r.valid & ~r.person
                 colors.append(_match_gain(r.color, frame, usable & ~mask) if p.color_match else r.color)
                 valid.append(usable)
-            found = _missed_person(frame, colors, valid, ~_dilate(mask, 1), p.grow_threshold)
+            found = unexplained_by_views(frame, colors, valid, ~_dilate(mask, 1), p.grow_threshold)
             found = cv2.morphologyEx(found.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
             # a missed limb touches a mask; a missed person on their own must be big enough to be one
             n, parts, stats, _ = cv2.connectedComponentsWithStats(found.astype(np.uint8), connectivity=8)
@@ -410,7 +411,7 @@ class PeopleRemover:
             unfilled = (hole_c & (count < need))[sv, su]
         if p.grow > 0 and len(renders) >= 3:
             near = _dilate(hole, p.grow)[crop] & ~hole_c
-            grown = _missed_person(frame_c, [c for _, c, _ in renders], [v for _, _, v in renders], near,
+            grown = unexplained_by_views(frame_c, [c for _, c, _ in renders], [v for _, _, v in renders], near,
                                    p.grow_threshold)
             # only what touches the hole: a missed part of the person, not a difference elsewhere
             n_parts, parts = cv2.connectedComponents((grown | hole_c).astype(np.uint8), connectivity=8)
@@ -437,17 +438,6 @@ class PeopleRemover:
         return RemovedFrame(t, out, hole, fill_source, tuple(sources))
 
 
-def _median_of_valid(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """Per column, the median over the first axis of `values` (S, M, ...) where `valid` (S, M) holds (at
-    least one per column); a sort with the invalid ones last, faster than numpy's masked nanmedian."""
-    v = np.where(valid.reshape(valid.shape + (1,) * (values.ndim - 2)), values, np.inf)
-    v = np.sort(v, axis=0)
-    k = valid.sum(0).reshape((1, -1) + (1,) * (values.ndim - 2))
-    lo = np.take_along_axis(v, np.broadcast_to((k - 1) // 2, (1,) + v.shape[1:]), axis=0)[0]
-    hi = np.take_along_axis(v, np.broadcast_to(k // 2, (1,) + v.shape[1:]), axis=0)[0]
-    return 0.5 * (lo + hi)
-
-
 def _consensus_pick(colors: list[np.ndarray], valid: list[np.ndarray], where: np.ndarray) -> np.ndarray:
     """(h, w) int: per pixel of `where`, the index of the render whose colour is nearest the per-channel
     median of the valid renders there (a real observed colour, not a blend); the first valid render where
@@ -462,30 +452,11 @@ def _consensus_pick(colors: list[np.ndarray], valid: list[np.ndarray], where: np
         return first
     sel = stack[:, counted]  # (S, M, 3)
     v = ok[:, counted]
-    med = _median_of_valid(sel, v)  # (M, 3)
+    med = median_of_valid(sel, v)  # (M, 3)
     dist = np.where(v, np.abs(sel - med[None]).sum(-1), np.inf)
     pick = first.copy()
     pick[counted] = np.argmin(dist, axis=0)
     return pick
-
-
-def _missed_person(frame: np.ndarray, colors: list[np.ndarray], valid: list[np.ndarray], where: np.ndarray,
-                   threshold: float) -> np.ndarray:
-    """(h, w) bool: pixels of `where` seen by >= 3 renders that agree among themselves (median deviation
-    under threshold / 2) while the frame differs from their median by more than `threshold` (mean over
-    the channels, 8-bit levels)."""
-    out = np.zeros(where.shape, bool)
-    ok = np.stack(valid) & where[None]
-    counted = ok.sum(0) >= 3
-    if not counted.any():
-        return out
-    sel = np.stack(colors).astype(np.float32)[:, counted]  # (S, M, 3)
-    v = ok[:, counted]
-    med = _median_of_valid(sel, v)  # (M, 3)
-    spread = _median_of_valid(np.abs(sel - med[None]).mean(-1), v)
-    differs = np.abs(frame[counted].astype(np.float32) - med).mean(-1) > threshold
-    out[counted] = differs & (spread < threshold / 2)
-    return out
 
 
 def _match_gain(color: np.ndarray, target: np.ndarray, pairs: np.ndarray, min_pixels: int = 50) -> np.ndarray:

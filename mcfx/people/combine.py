@@ -22,10 +22,12 @@ from mcfx.flow import DISFlow, FlowBackend
 from mcfx.people.base import BoxMask, MaskStack, PeopleContext, PeopleResult, Person, SourceResult
 from mcfx.people.frozen import extend_frozen_people, still_people
 from mcfx.people.tracking import FlowFn, TrackingParams, assign_tracks, fill_gaps
+from mcfx.people.views import ViewsParams, grown_onto_unexplained, regions_apart, unexplained_maps
 from mcfx.progress import Progress
+from mcfx.workspace import FrameSequence
 
 MATTE_SOURCES = ("mattes",)
-MOTION_SOURCES = ("motion",)
+MOTION_SOURCES = ("motion", "views")  # regions found from motion: combined by the same rules
 
 
 @dataclass(frozen=True)
@@ -61,6 +63,9 @@ class CombineParams:
     frozen: bool = True  # spread people who stand still over every frame (needs cameras and C_ep)
     find_again: bool = True  # look for people with the detector again where something moves unexplained
     find_again_min_area: float = 0.002  # ... in regions of at least this fraction of the frame
+    views: ViewsParams | None = field(default_factory=ViewsParams)  # regions other frames' static scene does
+    # not explain (`views.unexplained_maps`): new people apart from those found, and the final masks grown
+    # onto them (`grow_px`), when cameras and depth are known; None = off
 
 
 def flow_cache(frames: Sequence[np.ndarray], backend: FlowBackend, keep: int = 16) -> FlowFn:
@@ -101,13 +106,16 @@ def _aspect(mask: np.ndarray) -> float:
 
 
 def combine(results: Sequence[SourceResult], frames: Sequence[np.ndarray], params: CombineParams = CombineParams(),
-            flow_backend: FlowBackend | None = None, context: PeopleContext | None = None) -> PeopleResult:
+            flow_backend: FlowBackend | None = None, context: PeopleContext | None = None,
+            unexplained: Sequence[np.ndarray] | None = None) -> PeopleResult:
     """Merge source results (same clip, same size) into a PeopleResult.
 
     frames: the N RGB frames (H, W, 3) uint8, used for flow when gaps are filled.
     flow_backend: defaults to DISFlow("fast").
     context: with C_ep, cameras and scene depth (the pipeline's final pass), people who stand still are
         found in every frame (`frozen.extend_frozen_people`).
+    unexplained: per frame the pixels other frames' static scene does not explain (`views.unexplained_maps`,
+        any resolution); the final masks grow onto them within `params.views.grow_px`.
     """
     if not results:
         raise ValueError("combine needs at least one source result")
@@ -156,6 +164,8 @@ def combine(results: Sequence[SourceResult], frames: Sequence[np.ndarray], param
         union = np.zeros((h, w), bool)
         for p in tracked[t]:
             union |= p.mask
+        if unexplained is not None and params.views is not None:
+            union = grown_onto_unexplained(union, unexplained[t], params.views.grow_px)
         return dilate(union, params.dilate_px)
 
     return PeopleResult(masks=MaskStack((final_mask(t) for t in range(n)), (h, w)),
@@ -192,6 +202,13 @@ def unexplained_motion(people: Sequence[Sequence], motion: Sequence[Sequence], h
     return out
 
 
+def _union(results: Sequence[SourceResult], t: int, h: int, w: int) -> np.ndarray:
+    out = np.zeros((h, w), bool)
+    for r in results:
+        out |= r.mask(t)
+    return out
+
+
 def run_people(frames: Sequence[np.ndarray], sources: Sequence, context: PeopleContext | None = None,
                params: CombineParams = CombineParams(), progress: Progress | None = None,
                flow_backend: FlowBackend | None = None,
@@ -212,8 +229,22 @@ def run_people(frames: Sequence[np.ndarray], sources: Sequence, context: PeopleC
         with progress.stage(f"people: {source.name}", total=len(frames)) as tick:
             results.append(source.detect(frames, replace(context, on_frame=tick.advance)))
             tick.advance(len(frames) - tick.done)  # sources that do not report per frame
+    mattes = any(r.name in MATTE_SOURCES for r in results)
+    unexplained = None
+    if (params.views is not None and not mattes and context.cameras is not None and context.scene_depth is not None
+            and any(r.name in MOTION_SOURCES for r in results)):
+        found = [r for r in results if r.name not in MOTION_SOURCES]
+        h, w = results[0].height, results[0].width
+        people_found = FrameSequence(len(frames), lambda t: _union(found, t, h, w))
+        with progress.stage("people: what other frames do not explain", total=len(frames)) as tick:
+            maps = unexplained_maps(frames, context.scene_depth, context.cameras, people_found, params.views,
+                                    threads=context.threads, on_frame=tick.advance)
+        regions = tuple(regions_apart(m, people_found[t], params.views) for t, m in enumerate(maps))
+        results.append(SourceResult("views", regions, h, w, scene_checked=True))
+        small = next((m.shape for m in maps if m is not None), (1, 1))
+        unexplained = MaskStack((np.zeros(small, bool) if m is None else m for m in maps), small)
     motion = [r for r in results if r.name in MOTION_SOURCES]
-    if params.find_again and motion and not any(r.name in MATTE_SOURCES for r in results):
+    if params.find_again and motion and not mattes:
         for k, source in enumerate(sources):
             if not hasattr(source, "find_again"):
                 continue
@@ -226,6 +257,6 @@ def run_people(frames: Sequence[np.ndarray], sources: Sequence, context: PeopleC
                 results[k] = source.find_again(frames, results[k], regions, threads=context.threads)
                 tick.advance(tick.total)
     with progress.stage("people: combine", total=1) as tick:
-        out = combine(results, frames, params, flow_backend, context)
+        out = combine(results, frames, params, flow_backend, context, unexplained)
         tick.advance()
     return out
