@@ -232,7 +232,11 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
     if "motion" in sources and not have_parallax:
         progress.message("people: no parallax stage; the motion source uses the flow's dominant motion instead")
     mattes_key = _mattes_key(Path(mattes)) if mattes is not None else None
-    stage_params = {"sources": names, "mattes": mattes_key, "combine": asdict(params), "version": 3,
+    combine_key = asdict(params)
+    if not ("motion" in names and have_parallax):
+        combine_key.pop("views")  # used only with the parallax stage's cameras and depth (a first pass's
+        # cache, and the camera solve after it, stay valid)
+    stage_params = {"sources": names, "mattes": mattes_key, "combine": combine_key, "version": 3,
                     "motion_from": ("parallax" if have_parallax else "flow") if "motion" in names else None}
     uses_parallax = "motion" in names and have_parallax
     if uses_parallax:
