@@ -7,7 +7,7 @@ import pytest
 
 from mcfx.geometry import Camera
 from mcfx.people.base import PeopleContext, Person
-from mcfx.people.frozen import extend_frozen_people, still_people
+from mcfx.people.frozen import FrozenParams, extend_frozen_people, still_people
 
 H, W, N, Z = 60, 80, 30, 4.0
 K = np.array([[60.0, 0, 39.5], [0, 60.0, 29.5], [0, 0, 1]])
@@ -50,6 +50,31 @@ def test_a_frozen_person_seen_in_a_few_frames_is_found_in_all_and_a_walker_is_no
         assert [p.track_id for p in out[t]].count(1) == (1 if t in (0, 12, 25) else 0)
     # without cameras (no parallax stage) nothing changes
     assert extend_frozen_people(tracked, PeopleContext()) == [list(f) for f in tracked]
+
+
+def test_a_static_detection_lying_on_the_floor_is_not_spread_as_a_still_person():
+    """The detector's false find of a body lying on a floor pattern (people_family member 5: a wide mask on
+    the floor in frames 22-24 and 46-48) is static scene and passes the C_ep and geometry tests; it is not
+    upright, so it is not spread over the clip, while the person standing beside it is."""
+    cams = [_camera(t) for t in range(N)]
+    seen = {0, 1, 2, 15, 16, 17}
+
+    def lying(t: int) -> np.ndarray:
+        m = np.zeros((H, W), bool)
+        shift = int(round(-0.02 * t * K[0, 0] / Z))
+        m[46:54, 45 + shift:70 + shift] = True  # 25 px wide, 8 px tall
+        return m
+
+    tracked = [[Person(mask=_box(20, t), track_id=0), Person(mask=lying(t), track_id=1)] if t in seen else []
+               for t in range(N)]
+    c_ep = [np.ones((H, W), np.float32) for _ in range(N)]
+    depth = [np.full((H, W), Z, np.float32) for _ in range(N)]
+    context = PeopleContext(epipolar_confidence=c_ep, cameras=cams, scene_depth=depth)
+    assert set(still_people(tracked, context)) == {0}
+    assert set(still_people(tracked, context, FrozenParams(min_aspect=0.0))) == {0, 1}  # the test that tells
+    out = extend_frozen_people(tracked, context)
+    assert all([p.track_id for p in out[t]].count(1) == (1 if t in seen else 0) for t in range(N))
+    assert all([p.track_id for p in out[t]].count(0) == 1 for t in range(N))
 
 
 def test_a_frozen_person_lost_and_found_again_under_new_track_ids_is_one_still_person():

@@ -94,6 +94,13 @@ class Person:
     def has_joints(self) -> bool:
         return bool(np.any(self.joint_conf > 0))
 
+    @property
+    def box_aspect(self) -> float:
+        """Height / width of the mask's bounding box (0 for an empty mask): a person standing, walking or
+        sitting is upright (>= 1); flow failures and detections lying on the floor are wide."""
+        h, w = self.region.crop.shape
+        return h / w if w else 0.0
+
 
 @dataclass(frozen=True)
 class SourceResult:

@@ -20,7 +20,7 @@ import numpy as np
 
 from mcfx.flow import DISFlow, FlowBackend
 from mcfx.people.base import BoxMask, MaskStack, PeopleContext, PeopleResult, Person, SourceResult
-from mcfx.people.frozen import extend_frozen_people, still_people
+from mcfx.people.frozen import FrozenParams, extend_frozen_people, still_people
 from mcfx.people.tracking import FlowFn, TrackingParams, assign_tracks, fill_gaps
 from mcfx.people.views import ViewsParams, grown_onto_unexplained, regions_apart, unexplained_maps
 from mcfx.progress import Progress
@@ -60,7 +60,8 @@ class CombineParams:
     motion_min_coverage_checked: float = 0.6
     motion_max_overlap: float = 0.2
     motion_min_aspect: float = 1.0
-    frozen: bool = True  # spread people who stand still over every frame (needs cameras and C_ep)
+    frozen: FrozenParams | None = field(default_factory=FrozenParams)  # spread people who stand still over
+    # every frame (`frozen.still_people`; needs cameras and C_ep); None = off
     find_again: bool = True  # look for people with the detector again where something moves unexplained
     find_again_min_area: float = 0.002  # ... in regions of at least this fraction of the frame
     views: ViewsParams | None = field(default_factory=ViewsParams)  # regions other frames' static scene does
@@ -97,12 +98,6 @@ def _attach_joints(targets: Sequence[Person], donors: Sequence[Person]) -> list[
                     best, best_overlap = d, overlap
         out.append(replace(p, joints=best.joints, joint_conf=best.joint_conf) if best is not None else p)
     return out
-
-
-def _aspect(mask: np.ndarray) -> float:
-    """Bounding-box height / width of a (H, W) bool mask."""
-    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-    return (rows[-1] - rows[0] + 1) / (cols[-1] - cols[0] + 1) if len(rows) else 0.0
 
 
 def combine(results: Sequence[SourceResult], frames: Sequence[np.ndarray], params: CombineParams = CombineParams(),
@@ -147,7 +142,7 @@ def combine(results: Sequence[SourceResult], frames: Sequence[np.ndarray], param
                 extra.append([
                     p for r in motion for p in r.people[t]
                     if np.count_nonzero(p.mask & covered) <= params.motion_max_overlap * np.count_nonzero(p.mask)
-                    and (not learned or _aspect(p.mask) >= params.motion_min_aspect)])
+                    and (not learned or p.box_aspect >= params.motion_min_aspect)])
             checked = all(r.scene_checked for r in motion)
             motion_params = replace(params.tracking, min_track_len=params.motion_min_track,
                                     min_coverage=params.motion_min_coverage_checked if checked
@@ -157,9 +152,9 @@ def combine(results: Sequence[SourceResult], frames: Sequence[np.ndarray], param
             tracked = [list(a) + [replace(p, track_id=p.track_id + offset) for p in b] for a, b in zip(tracked, moving)]
 
     still: dict = {}
-    if params.frozen and context is not None and not mattes:
-        still = still_people(tracked, context)
-        tracked = extend_frozen_people(tracked, context, still=still)
+    if params.frozen is not None and context is not None and not mattes:
+        still = still_people(tracked, context, params.frozen)
+        tracked = extend_frozen_people(tracked, context, params.frozen, still=still)
     def final_mask(t: int) -> np.ndarray:
         union = np.zeros((h, w), bool)
         for p in tracked[t]:

@@ -43,6 +43,10 @@ class FrozenParams:
     # one merged into the same detection); a sighting keeping less than `split_min_share` is not them at all.
     split_margin: float = 0.1
     split_min_share: float = 0.25
+    # The reference sighting must be upright (box height / width, as motion-only regions): people who stand
+    # or sit still are; the detector's false finds of a body lying on a floor pattern are wide, and being
+    # static scene, they pass every other test here.
+    min_aspect: float = 1.0
 
 
 def _median_cep(person: Person, c_ep: np.ndarray | None) -> float:
@@ -110,6 +114,8 @@ def still_people(tracked: Sequence[Sequence[Person]], context: PeopleContext,
         typical = float(np.median([p.mask.sum() for p in usable.values()]))
         t_ref = min(usable, key=lambda t: (abs(float(usable[t].mask.sum()) - typical), t))
         ref = usable[t_ref]
+        if ref.box_aspect < params.min_aspect:
+            continue
         known = ref.mask & (depths[t_ref] > 0)
         depth = np.where(known, depths[t_ref], float(np.median(depths[t_ref][known])))
         overlap = _overlaps(ref.mask, depth, t_ref, sightings, cams)
