@@ -54,13 +54,17 @@ engine; its masks are measured all the same).
 
 Raw rows go to benchmarks/out/people_edges_<part>.jsonl; `--keep DIR` keeps each clip's video and workspace
 under DIR/<member or clip>/ (default: a temporary folder, deleted); `--reuse DIR` scores the family
-workspaces such a run left again without running the pipeline (changes to remove-people or the measures). Each member takes one pipeline run (1-3 min on two
-cores) plus the clip's generation (cached under tests/.cache) and the clean plates.
+workspaces such a run left again without running the pipeline (changes to remove-people or the measures),
+and runs `run_depth` again on the kept DAVIS workspaces, so that only the stages whose parameters changed
+are recomputed (a change to the final people pass: cameras and parallax stay as they were). Each member
+takes one pipeline run (1-3 min on two cores) plus the clip's generation (cached under tests/.cache) and
+the clean plates.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import tempfile
@@ -302,7 +306,6 @@ def insert_behind_people(ws, frames: np.ndarray, clip) -> dict:
 
 def _work_dir(keep: Path | None, name: str, prefix: str):
     """A folder for one clip's video and workspace: DIR/name kept (emptied first), else a temporary one."""
-    import contextlib
     import shutil
 
     if keep is None:
@@ -327,7 +330,6 @@ def family_row(member, keep: Path | None = None, reuse: Path | None = None) -> d
            "person_scale": cfg.person_scale, "travel_m": cfg.camera_travel,
            "generate_s": round(time.perf_counter() - t0, 1)}
     truth = clip.person_ids > 0
-    import contextlib
 
     reused = None if reuse is None else Path(reuse) / member.name
     if reused is not None and not (reused / "ws" / "depth").is_dir():
@@ -456,7 +458,7 @@ def family_part(size: int, members: list[int] | None, keep: Path | None = None, 
         print(f"\nremove-people columns skipped: {note}")
 
 
-def davis_part(names: list[str], keep: Path | None = None) -> None:
+def davis_part(names: list[str], keep: Path | None = None, reuse: Path | None = None) -> None:
     from bench_people import iou, iou_main
 
     from mcfx.errors import McfxError
@@ -472,7 +474,10 @@ def davis_part(names: list[str], keep: Path | None = None) -> None:
                 print(f"{name}: no {folder}/JPEGImages, skipped", file=sys.stderr)
                 continue
             row = {"clip": name}
-            with _work_dir(keep, name, "bench_people_edges_davis_") as tmp:
+            if reuse is not None and not (Path(reuse) / name / "ws").is_dir():
+                raise SystemExit(f"--reuse {reuse}: no workspace {Path(reuse) / name / 'ws'}; run with --keep first")
+            with (_work_dir(keep, name, "bench_people_edges_davis_") if reuse is None
+                  else contextlib.nullcontext(str(Path(reuse) / name))) as tmp:
                 t0 = time.perf_counter()
                 try:
                     summary = run_depth(folder / "JPEGImages", Path(tmp) / "ws", DepthOptions(fps=24.0))
@@ -524,7 +529,8 @@ def main() -> None:
     ap.add_argument("--keep", type=Path, default=None, help="keep videos and workspaces under this folder")
     ap.add_argument("--reuse", type=Path, default=None,
                     help="score the family workspaces a --keep run left in this folder again, without re-running "
-                         "the pipeline (for changes to the measures or to remove-people only)")
+                         "the pipeline (for changes to the measures or to remove-people only); the DAVIS ones are "
+                         "run again, only their stages whose parameters changed recomputed")
     args = ap.parse_args()
     parts = set(args.part.split(","))
     if "family" in parts:
@@ -533,7 +539,7 @@ def main() -> None:
     if "davis" in parts:
         names = (args.davis.split(",") if args.davis else
                  sorted(p.name for p in DAVIS.iterdir() if (p / "JPEGImages").is_dir()) if DAVIS.is_dir() else [])
-        davis_part([n for n in names if n], args.keep)
+        davis_part([n for n in names if n], args.keep, args.reuse)
 
 
 if __name__ == "__main__":

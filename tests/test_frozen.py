@@ -54,8 +54,8 @@ def test_a_frozen_person_seen_in_a_few_frames_is_found_in_all_and_a_walker_is_no
 
 def test_a_static_detection_lying_on_the_floor_is_not_spread_as_a_still_person():
     """The detector's false find of a body lying on a floor pattern (people_family member 5: a wide mask on
-    the floor in frames 22-24 and 46-48) is static scene and passes the C_ep and geometry tests; it is not
-    upright, so it is not spread over the clip, while the person standing beside it is."""
+    the floor in frames 22-24 and 46-48) is static scene and passes the C_ep and geometry tests; it lies flat,
+    so it is not spread over the clip, while the person standing beside it is."""
     cams = [_camera(t) for t in range(N)]
     seen = {0, 1, 2, 15, 16, 17}
 

@@ -43,13 +43,15 @@ class FrozenParams:
     # one merged into the same detection); a sighting keeping less than `split_min_share` is not them at all.
     split_margin: float = 0.1
     split_min_share: float = 0.25
-    # The reference sighting must be upright (box height / width, as motion-only regions): people who stand
-    # or sit still are; the detector's false finds of a body lying on a floor pattern are wide, and being
-    # static scene, they pass every other test here.
-    min_aspect: float = 1.0
+    # The reference sighting must not lie flat (box height / width at least `min_aspect`): the detector's
+    # false finds of a body lying on a floor pattern are static scene and pass every other test here (box
+    # about 0.46 on `synth.people_family` member 5), while people sitting still are about as tall as wide
+    # (DAVIS dance-twirl's seated audience 0.71-0.98) and standing ones taller.
+    min_aspect: float = 0.6
 
 
-def _median_cep(person: Person, c_ep: np.ndarray | None) -> float:
+def median_cep(person: Person, c_ep: np.ndarray | None) -> float:
+    """Median epipolar confidence over the person's pixels (NaN without a map or with fewer than 20 finite values)."""
     if c_ep is None:
         return float("nan")
     vals = c_ep[person.mask]
@@ -98,7 +100,7 @@ def still_people(tracked: Sequence[Sequence[Person]], context: PeopleContext,
         for p in people:
             if p.track_id >= 0:
                 seen.setdefault(p.track_id, {})[t] = p
-                cep[p.track_id, t] = _median_cep(p, c_ep)
+                cep[p.track_id, t] = median_cep(p, c_ep)
                 known_px[p.track_id, t] = -1 if d is None else int(np.count_nonzero(p.mask & (d > 0)))
     still: dict[int, StillPerson] = {}
     for track, sightings in seen.items():

@@ -234,8 +234,8 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
     mattes_key = _mattes_key(Path(mattes)) if mattes is not None else None
     combine_key = asdict(params)
     if not ("motion" in names and have_parallax):
-        # views and still people need the parallax stage's cameras and depth: a first pass's key holds no
-        # parameters of theirs (as before they had any), so its cache and the camera solve after it stay valid
+        # views and still people need the parallax stage's cameras, depth and C_ep: a first pass's key holds
+        # no parameters of theirs (as before they had any), so its cache and the camera solve after it stay valid
         combine_key.pop("views")
         combine_key["frozen"] = params.frozen is not None
     stage_params = {"sources": names, "mattes": mattes_key, "combine": combine_key, "version": 3,
