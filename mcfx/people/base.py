@@ -96,8 +96,8 @@ class Person:
 
     @property
     def box_aspect(self) -> float:
-        """Height / width of the mask's bounding box (0 for an empty mask): a person standing, walking or
-        sitting is upright (>= 1); flow failures and detections lying on the floor are wide."""
+        """Height / width of the mask's bounding box (0 for an empty mask): a person standing or walking is
+        taller than wide, one sitting about as tall; flow failures and finds lying on the floor are wide."""
         h, w = self.region.crop.shape
         return h / w if w else 0.0
 

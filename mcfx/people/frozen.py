@@ -51,7 +51,8 @@ class FrozenParams:
 
 
 def median_cep(person: Person, c_ep: np.ndarray | None) -> float:
-    """Median epipolar confidence over the person's pixels (NaN without a map or with fewer than 20 finite values)."""
+    """Median epipolar confidence over the person's pixels (NaN without a map or with fewer than 20 finite
+    values)."""
     if c_ep is None:
         return float("nan")
     vals = c_ep[person.mask]
@@ -84,7 +85,8 @@ def still_people(tracked: Sequence[Sequence[Person]], context: PeopleContext,
                  params: FrozenParams = FrozenParams()) -> dict[int, StillPerson]:
     """The tracks of `tracked` that stand still (epipolar-consistent, and their reference sighting moved with
     the cameras lands on their other sightings, or for a track without far sightings, on another track's:
-    the same person found again, its alias), by track id. Needs context.epipolar_confidence, cameras and scene_depth (else {})."""
+    the same person found again, its alias), by track id. Needs context.epipolar_confidence, cameras and
+    scene_depth (else {})."""
     maps, cams, depths = context.epipolar_confidence, context.cameras, context.scene_depth
     if maps is None or cams is None or depths is None:
         return {}
@@ -110,7 +112,8 @@ def still_people(tracked: Sequence[Sequence[Person]], context: PeopleContext,
         # of them, the one of their typical size (not the largest: a walker passing in front merges into one
         # sighting's mask, and a partial detection shrinks another)
         usable = {t: p for t, p in sightings.items() if cams[t] is not None and np.isfinite(cep[track, t])
-                  and cep[track, t] >= params.min_cep and known_px[track, t] >= max(1.0, params.min_depth * p.mask.sum())}
+                  and cep[track, t] >= params.min_cep
+                  and known_px[track, t] >= max(1.0, params.min_depth * p.mask.sum())}
         if not usable:
             continue
         typical = float(np.median([p.mask.sum() for p in usable.values()]))
@@ -193,8 +196,12 @@ def _found_again(tracked: Sequence[Sequence[Person]], track: int, mask: np.ndarr
     landings in those far frames that makes). Two landings verify the track: a person the detector finds
     again only now and then comes back under a new id each time (one sighting each), so the two may belong
     to different tracks; a walker crossing the spot is landed on in a few of their sightings, not most."""
+    moved_into: dict[int, np.ndarray] = {}  # the reference moved into frame t, once per frame
+
     def lands(t: int, other: np.ndarray) -> bool:
-        moved = _moved_mask(mask, depth, cams[t_ref], cams[t])
+        if t not in moved_into:
+            moved_into[t] = _moved_mask(mask, depth, cams[t_ref], cams[t])
+        moved = moved_into[t]
         union = np.count_nonzero(moved | other)
         return bool(union) and np.count_nonzero(moved & other) / union >= params.min_overlap
 

@@ -21,8 +21,9 @@ from typing import Sequence
 
 import cv2
 import numpy as np
-from scipy import ndimage
 
+from mcfx.engines.baselines import nearest_valid_fill
+from mcfx.engines.temporal import static_points
 from mcfx.geometry import Camera, relative_pose, scale_intrinsics
 from mcfx.parallel import map_ordered
 from mcfx.people.base import Person
@@ -61,12 +62,7 @@ def unexplained_by_views(frame: np.ndarray, colors: list[np.ndarray], valid: lis
 def filled_depth(depth: np.ndarray) -> np.ndarray | None:
     """(H, W) z-depth with its holes (<= 0) taken from the nearest known pixel; None when nothing is known."""
     known = depth > 0
-    if not known.any():
-        return None
-    if known.all():
-        return depth
-    _, (iy, ix) = ndimage.distance_transform_edt(~known, return_indices=True)
-    return depth[iy, ix]
+    return nearest_valid_fill(depth, known) if known.any() else None
 
 
 def splat_view(image: np.ndarray, depth: np.ndarray, cam_from: Camera, cam_to: Camera,
@@ -76,13 +72,10 @@ def splat_view(image: np.ndarray, depth: np.ndarray, cam_from: Camera, cam_to: C
     projection (no cracks where the surface comes nearer) and the nearest one wins; `exclude` (H, W) bool
     pixels are not moved (people: what is behind them stays unseen)."""
     h, w = depth.shape
-    keep = depth > 0 if exclude is None else (depth > 0) & ~exclude
-    ys, xs = np.nonzero(keep)
-    z = depth[ys, xs].astype(np.float32)
-    K = cam_from.K
-    pts = np.stack([(xs.astype(np.float32) - np.float32(K[0, 2])) * (z / np.float32(K[0, 0])),
-                    (ys.astype(np.float32) - np.float32(K[1, 2])) * (z / np.float32(K[1, 1])), z])  # float32 all
-    # through: np.minimum.at takes a slow path when the buffer's and the values' types differ
+    keep = (depth > 0) & np.isfinite(depth) if exclude is None else (depth > 0) & np.isfinite(depth) & ~exclude
+    ys, xs = np.nonzero(keep)  # the order `static_points` unprojects them in
+    pts = static_points(depth, cam_from, keep).xyz  # float32 all through: np.minimum.at takes a slow path
+    # when the buffer's and the values' types differ
     T = relative_pose(cam_from, cam_to).astype(np.float32)
     X, Y, Z = T[:3, :3] @ pts + T[:3, 3:]
     ahead = Z > 1e-6
