@@ -181,10 +181,13 @@ def test_hidden_contacts_fall_back():
     (prior,) = eng.last_priors[0]
     assert prior.kind == "occluded_object"
     hm = ids > 0
-    # the box top seen beyond the dropped ring below the person is a lower bound: never behind the truth,
-    # within 40% of it (measured 0.68: the box top spans 3-4 m, the person stands at 5 m)
+    # the box top seen beyond the dropped ring below the person is a lower bound (3.5 m: the box spans 3-4 m)
+    # and the floor seen on the mask's bottom row an upper one (6.8 m); the person stands at 5 m. Between the
+    # two (log middle, 4.9 m) the depth is within 10 % (measured 0.95); at the lower bound it was 0.68.
     ratio = np.median(out[hm] / gt[hm])
-    assert 0.6 < ratio < 1.05
+    assert 0.9 < ratio < 1.1
+    at_bound = GeometricEngine(GeometricParams(occluded_blend=0.0))
+    assert 0.6 < np.median(at_bound.predict([f])[0][hm] / gt[hm]) < 0.75
     # a person so close that the feet are below the image: "border", upper-bounded by the floor at the bottom row
     f2, gt2, ids2 = _frame(cam, [(0.0, 2.2, -0.2)], box=False)
     eng.predict([f2])

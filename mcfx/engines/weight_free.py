@@ -292,6 +292,7 @@ def wls_complete(
     tol: float = 1e-4,
     max_iter: int = 500,
     start: np.ndarray | None = None,
+    edges: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """Edge-aware weighted least squares: argmin_x sum w (x - y)^2 + smoothness * sum a_pq (x_p - x_q)^2.
 
@@ -299,6 +300,8 @@ def wls_complete(
     image: (H, W, 3) uint8 guide; labels: (H, W) int, edges between different labels get affinity * cut.
     Coarse-to-fine: exact solve at 1/coarse resolution, then Jacobi-preconditioned CG at full resolution;
     start: (H, W) a previous solution to start CG from instead (skips the coarse level).
+    edges: the affinities `_edge_weights(image, labels, sigma, cut)` when already known (a second solve of
+    the same frame with other data).
     Returns x (H, W) float64.
     """
     h, w = weights.shape
@@ -322,7 +325,7 @@ def wls_complete(
             x0 = cv2.resize(xc.astype(np.float32), (wc * coarse, hc * coarse), interpolation=cv2.INTER_LINEAR)
             x0 = cv2.copyMakeBorder(x0, 0, h - hc * coarse, 0, w - wc * coarse, cv2.BORDER_REPLICATE)
             x0 = x0.astype(np.float64).ravel()
-    ax, ay = _edge_weights(image, labels, sigma, cut)
+    ax, ay = edges if edges is not None else _edge_weights(image, labels, sigma, cut)
     A = _system(wts, ax, ay, smoothness)
     b = (wts * y).ravel()
     x0 = start.ravel() if start is not None else _label_aware_start(y, wts, labels, x0, band=2 * max(coarse, 1))
@@ -434,6 +437,9 @@ class GeometricParams:
     height_prior: bool = True  # feet below the image: use the height of people seen standing in the batch
     height_blend: float = 0.5  # log-depth weight of that height estimate against the bottom-row floor bound
     occluder_tolerance: float = 0.1  # environment below the feet this much closer than the floor = occluder
+    occluded_blend: float = 0.5  # feet behind an object: the contact this far (log) from the object's depth
+    # towards the floor on the mask's bottom row (0: at the object, a lower bound) ...
+    occluded_max_ratio: float = 4.0  # ... where that floor is at most this many times deeper (a usable bound)
     min_person_pixels: int = 30
     floor_tilt_deg: float = 35.0
     coarse: int = 4
@@ -598,6 +604,10 @@ class GeometricEngine:
                         z_mix = float(np.exp((1 - p.height_blend) * np.log(z_anchor) + p.height_blend * np.log(z_h)))
                         contact = contact * (z_mix / z_h)
                         z_anchor = z_mix
+            if kind == "occluded_object" and p.occluded_blend > 0 and z_below < z_floor <= p.occluded_max_ratio * z_below:
+                # feet behind an object: they stand on the floor beyond it (z_below, a lower bound) and project
+                # below the mask's bottom row, so nearer than the floor seen on that row (z_floor, an upper bound)
+                z_anchor = float(np.exp((1 - p.occluded_blend) * np.log(z_below) + p.occluded_blend * np.log(z_floor)))
             if kind == "occluded_person":
                 front = [anchored[j] for j in np.unique(below_lab) if j != 0 and j != k and j in anchored]
                 z_anchor = max(front) if front else z_below
@@ -717,9 +727,10 @@ class GeometricEngine:
         if not (wts > 0).any():
             return np.full((h, w), fallback_depth(f), np.float32), report
         # people are their own regions for the smoothness term; the environment is label 0
+        edges = _edge_weights(f.image, labels, p.sigma, p.cut)  # the same for both solves below
         solve = lambda yy, ww, start=None: wls_complete(  # noqa: E731
-            yy, ww, f.image, labels, smoothness=p.smoothness, sigma=p.sigma, cut=p.cut, coarse=p.coarse, start=start
-        )
+            yy, ww, f.image, labels, smoothness=p.smoothness, sigma=p.sigma, cut=p.cut, coarse=p.coarse, start=start,
+            edges=edges)
         x = solve(y, wts)
         # Two passes for the ring around people: real D_pp there is often wrong (halos, background the walker
         # covers in the source frames), but where it agrees with the fill from outside it is worth keeping.
