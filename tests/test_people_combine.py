@@ -41,7 +41,7 @@ def test_motion_only_kept_when_steady_and_not_overlapping_learned():
     motion_frames = [[Person(mask=steady), Person(mask=overlapping)] + ([Person(mask=flicker)] if t == 3 else [])
                      for t in range(n)]
     motion = _result("motion", motion_frames, h, w)
-    out = combine([learned, motion], frames, CombineParams(dilate_px=0))
+    out = combine([learned, motion], frames, CombineParams(dilate_px=0, snap=None))  # featureless frames
     for t in range(n):
         assert np.array_equal(out.masks[t], learned_mask | steady)
     assert {p.track_id for f in out.people for p in f} == {0, 1}
@@ -67,7 +67,7 @@ def test_gap_in_learned_is_filled_and_dilation_grows_by_radius():
     frames = [np.zeros((h, w, 3), np.uint8)] * n
     m = _box(h, w, 10, 30, 10, 20)
     learned = _result("learned", [[Person(mask=m)] if t != 3 else [] for t in range(n)], h, w)
-    out = combine([learned], frames, CombineParams(dilate_px=2, tracking=TrackingParams(max_gap=2)))
+    out = combine([learned], frames, CombineParams(dilate_px=2, tracking=TrackingParams(max_gap=2), snap=None))
     assert out.masks[3].any()
     assert np.array_equal(out.masks[0], dilate(m, 2))
     assert out.masks[0][8:32, 15].all() and out.masks[0][20, 8:22].all()
@@ -263,9 +263,28 @@ def test_learned_results_cached_between_passes(tmp_path, monkeypatch):
     original = MediapipeSource.detect
     monkeypatch.setattr(MediapipeSource, "detect", lambda self, f, c: calls.append(1) or original(self, f, c))
     ws = Workspace.open(clip, tmp_path / "ws")
-    run_workspace_stage(ws, sources=("learned",), stage_name="people_initial")
+    run_workspace_stage(ws, sources=("learned",), stage_name="people_initial", extras=False)  # the pipeline's
+    # first pass: no outline snap, and none in its cache key (camera solves made before the snap stay valid)
+    assert "snap" not in ws.manifest["stages"]["people_initial"]["params"]["combine"]
     first = ws.load_people_mask(2)
     run_workspace_stage(ws, sources=("learned",), params=CombineParams(dilate_px=3), stage_name="people")
     second = ws.load_people_mask(2)
     assert len(calls) == 1
     assert first.any() and not (first & ~second).any() and second.sum() > first.sum()
+
+
+def test_final_masks_snap_onto_the_colour_edges_but_mattes_do_not():
+    # a detector's mask spilling 2 px all round a person in front of a wall of another colour
+    n, h, w = 3, 72, 128
+    frame = np.full((h, w, 3), (90, 140, 200), np.uint8)
+    person = _box(h, w, 16, 60, 50, 70)
+    frame[person] = (200, 80, 60)
+    frames = [frame] * n
+    spilled = dilate(person, 2)
+    learned = _result("learned", [[Person(mask=spilled)]] * n, h, w)
+    out = combine([learned], frames, CombineParams())
+    iou = np.count_nonzero(out.masks[0] & person) / np.count_nonzero(out.masks[0] | person)
+    assert iou > 0.97  # the spilled mask's own IoU: 0.78
+    assert np.count_nonzero(spilled & person) / np.count_nonzero(spilled | person) < 0.8
+    mattes = _result("mattes", [[Person(mask=spilled)]] * n, h, w)
+    assert np.array_equal(combine([mattes], frames, CombineParams()).masks[0], spilled)  # an editor's roto as given

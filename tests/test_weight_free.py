@@ -351,7 +351,7 @@ def test_spilled_people_mask_leaves_no_halo_on_the_background():
 
     import cv2
 
-    from mcfx.engines.weight_free import snap_to_edges
+    from mcfx.people.refine import snap_to_edges
 
     cam = _camera(144, 256)
     f, gt, ids = _frame(cam, [(-1.0, 4.5, -0.2), (0.4, 5.5, -0.3)], seed=3)

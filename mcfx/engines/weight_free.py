@@ -15,8 +15,9 @@ behind. This engine instead
 3. gives every person instance (connected component of the people mask) a depth prior: the ray through
    the person's lowest visible pixel (ground contact) meets the floor, and the person is an upright plane
    through that point, facing the camera. Hidden contacts fall back: feet below the image's bottom edge
-   -> the floor at the bottom row (an upper bound); furniture or another person just below -> the
-   occluder's depth (a lower bound); no floor -> the nearest confident environment depth around the
+   -> the floor at the bottom row (an upper bound); furniture just below -> between the object's depth (a
+   lower bound) and the floor seen on the mask's bottom row (an upper one); another person just below ->
+   that person's depth (a lower bound); no floor -> the nearest confident environment depth around the
    person's bottom. People who are in fact static (most of their pixels with D_pp and high C_ep, and that
    D_pp consistent with those geometric bounds) keep their parallax depth instead;
 4. solves an edge-aware weighted least squares (colourisation-style) problem in log depth: data = D_pp with
@@ -45,6 +46,7 @@ from mcfx.engines.base import FrameInputs
 from mcfx.engines.baselines import fallback_depth
 from mcfx.geometry import Camera, transform_points
 from mcfx.parallel import map_ordered, single_threaded_libraries
+from mcfx.people.refine import SnapParams, snapped_mask
 from mcfx.progress import Progress
 
 
@@ -143,84 +145,6 @@ def floor_from_points(
 
 def _bool_mask(f: FrameInputs) -> FrameInputs:
     return f if f.human_mask.dtype == bool else dataclasses.replace(f, human_mask=f.human_mask > 0)
-
-
-# --------------------------------------------------------------------------------------------- edges
-def snap_to_edges(
-    image: np.ndarray,
-    mask: np.ndarray,
-    *,
-    inner: int = 8,
-    outer: int = 2,
-    sigma: float = 0.06,
-    prior: float = 0.02,
-    margin: float = 0.2,
-    tol: float = 1e-2,
-    max_iter: int = 40,
-) -> np.ndarray:
-    """The people mask (H, W) bool with its outline moved onto the image's colour edges.
-
-    A random walker (Grady 2006) on the band between the mask eroded by `inner` px (pinned to person)
-    and dilated by `outer` px (pinned to background): each band pixel's person-ness x minimises
-    sum a_pq (x_p - x_q)^2 + prior * (x_p - mask_p)^2 over the colour affinities a_pq of `_edge_weights`
-    (sigma), and the band pixels with x >= 0.5 are person; a pixel changes side only beyond 0.5 +- margin
-    (a wrong removal costs more than a kept spill pixel: it gives the person the background's depth).
-    A detector's outline that spills a few pixels onto a wall of another colour is pulled back to the
-    silhouette (those pixels are strongly tied to the wall, weakly across the edge); where nothing in the
-    colours says otherwise, `prior` keeps the mask.
-    image: (H, W, 3) uint8; returns a new (H, W) bool array.
-
-    Example:
-        >>> img = np.zeros((40, 40, 3), np.uint8); img[10:30, 10:30] = 200
-        >>> m = np.zeros((40, 40), bool); m[8:32, 8:32] = True  # 2 px of spill on every side
-        >>> int(snap_to_edges(img, m).sum())
-        400
-    """
-    m = mask.astype(bool)
-    if not m.any():
-        return m.copy()
-    m8 = m.astype(np.uint8)
-    interior = cv2.erode(m8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * inner + 1,) * 2)).astype(bool)
-    grown = cv2.dilate(m8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * outer + 1,) * 2)).astype(bool)
-    band = grown & ~interior
-    ys, xs = np.nonzero(band)
-    h, w = m.shape
-    n = len(ys)
-    index = np.full((h, w), -1, np.int64)
-    index[ys, xs] = np.arange(n)
-    img = image.astype(np.float32) * np.float32(1.0 / 255.0)
-    colour = img[ys, xs]
-    diag = np.full(n, prior)
-    rhs = prior * m[ys, xs]
-    rows, cols, vals = [], [], []
-    for dy, dx in ((0, 1), (1, 0), (0, -1), (-1, 0)):  # each band pixel's 4 neighbours, inside the image
-        qy, qx = ys + dy, xs + dx
-        ok = (qy >= 0) & (qy < h) & (qx >= 0) & (qx < w)
-        i, qy, qx = np.flatnonzero(ok), qy[ok], qx[ok]
-        j = index[qy, qx]
-        if dy < 0 or dx < 0:  # band-band links were counted from the other end: only the pinned ones left
-            keep = j < 0
-            i, qy, qx, j = i[keep], qy[keep], qx[keep], j[keep]
-        a = np.exp(np.sum((colour[i] - img[qy, qx]) ** 2, axis=-1) * (-0.5 / sigma**2)) + 1e-3
-        free = j >= 0
-        diag += np.bincount(i, a, minlength=n)
-        diag += np.bincount(j[free], a[free], minlength=n)
-        rows.append(i[free])
-        cols.append(j[free])
-        vals.append(a[free])
-        rhs += np.bincount(i[~free], a[~free] * interior[qy[~free], qx[~free]], minlength=n)  # 1 in, 0 out
-    rows, cols = rows + cols, cols + rows  # the matrix is symmetric
-    vals = vals + vals
-    # symmetric Jacobi scaling: unit diagonal, off-diagonals -a_pq / sqrt(d_p d_q)
-    s = 1.0 / np.sqrt(diag)
-    r, c = np.concatenate(rows), np.concatenate(cols)
-    As = sp.csr_matrix((-np.concatenate(vals) * s[r] * s[c], (r, c)), shape=(n, n)) + sp.identity(n, format="csr")
-    x0_ = m[ys, xs].astype(np.float64)
-    xs_, _ = spla.cg(As, s * rhs, x0=x0_ / s, rtol=tol, maxiter=max_iter)
-    x = s * xs_
-    out = m.copy()
-    out[ys, xs] = np.where(m[ys, xs], x >= 0.5 - margin, x >= 0.5 + margin)
-    return out
 
 
 # --------------------------------------------------------------------------------------------- WLS solve
@@ -660,13 +584,11 @@ class GeometricEngine:
     def _snapped(self, f: FrameInputs) -> FrameInputs:
         """f with its people mask's outline on the image's colour edges (`snap_to_edges`)."""
         p = self.params
-        side = max(f.human_mask.shape)
-        inner, outer = int(round(p.snap_inner * side)), int(round(p.snap_outer * side))
-        if inner <= 0 and outer <= 0:
+        if p.snap_inner <= 0 and p.snap_outer <= 0:
             return f
-        mask = snap_to_edges(f.image, f.human_mask, inner=inner, outer=outer, sigma=p.sigma, prior=p.snap_prior,
-                             margin=p.snap_margin)
-        return dataclasses.replace(f, human_mask=mask)
+        snap = SnapParams(inner=p.snap_inner, outer=p.snap_outer, prior=p.snap_prior, margin=p.snap_margin,
+                          sigma=p.sigma)
+        return dataclasses.replace(f, human_mask=snapped_mask(f.image, f.human_mask, snap))
 
     def person_height(self, frames: Sequence[FrameInputs], floor: Plane | None) -> float | None:
         """Median height above the floor of the people whose ground contact is seen in these frames."""

@@ -6,8 +6,10 @@ Rules (why in brackets):
 - Otherwise the learned sources' instances are tracked and their short gaps filled.
 - Motion regions count only where they do not overlap a learned person and form a steady track
   (`motion_min_track` sightings, seen in most frames of their span) [flow failures flicker; people persist].
-- The union of all kept people is dilated by `dilate_px`, 0 by default [a grown mask paints a band of the
-  background with the person's depth; the effects and the parallax stage add their own margins].
+- The union of all kept people has its outline moved onto the frame's colour edges (`snap`) [a detector's
+  mask spills a pixel or two onto the background all round] and is dilated by `dilate_px`, 0 by default [a
+  grown mask paints a band of the background with the person's depth; the effects and the parallax stage add
+  their own margins].
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import numpy as np
 from mcfx.flow import DISFlow, FlowBackend
 from mcfx.people.base import BoxMask, MaskStack, PeopleContext, PeopleResult, Person, SourceResult
 from mcfx.people.frozen import FrozenParams, extend_frozen_people, still_people
+from mcfx.people.refine import SnapParams, snapped_mask
 from mcfx.people.tracking import FlowFn, TrackingParams, assign_tracks, fill_gaps
 from mcfx.people.views import ViewsParams, grown_onto_unexplained, regions_apart, unexplained_maps
 from mcfx.progress import Progress
@@ -67,6 +70,8 @@ class CombineParams:
     views: ViewsParams | None = field(default_factory=ViewsParams)  # regions other frames' static scene does
     # not explain (`views.unexplained_maps`): new people apart from those found, and the final masks grown
     # onto them (`grow_px`), when cameras and depth are known; None = off
+    snap: SnapParams | None = field(default_factory=SnapParams)  # the final masks' outlines moved onto the
+    # frame's colour edges (`refine.snapped_mask`), before `dilate_px`; not user mattes; None = off
 
 
 def flow_cache(frames: Sequence[np.ndarray], backend: FlowBackend, keep: int = 16) -> FlowFn:
@@ -161,6 +166,8 @@ def combine(results: Sequence[SourceResult], frames: Sequence[np.ndarray], param
             union |= p.mask
         if unexplained is not None and params.views is not None:
             union = grown_onto_unexplained(union, unexplained[t], params.views.grow_px)
+        if params.snap is not None and not mattes and union.any():
+            union = snapped_mask(np.asarray(frames[t]), union, params.snap)
         return dilate(union, params.dilate_px)
 
     return PeopleResult(masks=MaskStack((final_mask(t) for t in range(n)), (h, w)),

@@ -238,6 +238,11 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
         # no parameters of theirs (as before they had any), so its cache and the camera solve after it stay valid
         combine_key.pop("views")
         combine_key["frozen"] = params.frozen is not None
+    if not extras:
+        # the pipeline's first pass: its masks only keep people out of the camera solve and parallax, and its
+        # key holds nothing of the outline snap (newer than it), so existing camera solves stay valid
+        combine_key.pop("snap")
+        params = replace(params, snap=None)
     stage_params = {"sources": names, "mattes": mattes_key, "combine": combine_key, "version": 3,
                     "motion_from": ("parallax" if have_parallax else "flow") if "motion" in names else None}
     uses_parallax = "motion" in names and have_parallax
