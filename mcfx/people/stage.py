@@ -292,7 +292,8 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
         # the soft matte for compositors: the mask feathered onto the frame's colour edges
         alpha, _ = refine_mask(frames[i], mask)
         atomic_write_image(out_dir / "alpha" / f"{i:05d}.png", np.round(alpha * 255).astype(np.uint8))
-        atomic_write_image(ws.people_tracks_path(i), track_map(result.people[i], mask.shape))
+        # within the final mask, whose outline was snapped onto the colour edges after the instances were made
+        atomic_write_image(ws.people_tracks_path(i), np.where(mask, track_map(result.people[i], mask.shape), 0))
 
     with progress.stage("people: write", total=n) as tick:
         for _ in map_ordered(write, range(n), threads):
