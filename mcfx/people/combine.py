@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 
 from mcfx.flow import DISFlow, FlowBackend
+from mcfx.parallel import map_ordered
 from mcfx.people.base import BoxMask, MaskStack, PeopleContext, PeopleResult, Person, SourceResult
 from mcfx.people.frozen import FrozenParams, extend_frozen_people, still_people
 from mcfx.people.refine import SnapParams, snapped_mask
@@ -170,7 +171,8 @@ def combine(results: Sequence[SourceResult], frames: Sequence[np.ndarray], param
             union = snapped_mask(np.asarray(frames[t]), union, params.snap)
         return dilate(union, params.dilate_px)
 
-    return PeopleResult(masks=MaskStack((final_mask(t) for t in range(n)), (h, w)),
+    threads = context.threads if context is not None else 1  # the outline snap costs ~15 ms a frame
+    return PeopleResult(masks=MaskStack(map_ordered(final_mask, range(n), threads), (h, w)),
                         people=tuple(tuple(f) for f in tracked), sources=tuple(r.name for r in results),
                         still_tracks=frozenset(still))
 
