@@ -269,7 +269,8 @@ def parallax_inputs(pp: dict[str, np.ndarray], human: np.ndarray, grow_px: int):
 def stage_depth(ws: Workspace, frames, cameras_: Sequence[Camera], people_masks: Sequence[np.ndarray],
                 keypoint_maps: Sequence[np.ndarray], sparse_points_of, engine, engine_params: dict, options: DepthOptions,
                 progress: Progress, batch: int = 4, prepare_frames: int = 24, temporal_window: int = 16,
-                temporal_tolerance: float = 0.15, temporal_passes: int = 2, threads: int = 1) -> None:
+                temporal_tolerance: float = 0.15, temporal_passes: int = 2, threads: int = 1,
+                borrow_offsets: Sequence[int] = (4, 8, 16)) -> None:
     """The depth engine over every frame -> depth_engine/%05d.npy, then temporal fusion of the static scene
     with the poses (`fuse_static_depth`: frames i +- 1, 2, 4, ..., temporal_window; `temporal_passes`
     passes, each reading the one before) -> depth/%05d.npy (window 0: depth/ = the engine's depth).
@@ -277,26 +278,52 @@ def stage_depth(ws: Workspace, frames, cameras_: Sequence[Camera], people_masks:
     an engine frame was (re)computed, else only the missing frames of depth/ (the passes before the last
     are recomputed for them). The engine first sees `prepare_frames`
     frames spread over the clip to fix its clip-wide estimates. threads: frames fused side by side (the
-    engine has its own `threads`)."""
+    engine has its own `threads`). An engine that borrows other frames' D_pp (`borrow_exclusion_px`) gets,
+    per frame, that of the frames `borrow_offsets` before and after it, away from their people, moved into
+    the frame (`FrameInputs.borrowed_depth`)."""
     from mcfx.engines.base import FrameInputs
-    from mcfx.parallax import ParallaxParams
+    from mcfx.engines.temporal import StaticPoints, borrowed_depth, static_points
+    from mcfx.parallax import ParallaxParams, grow_person_mask
 
     depends = ["parallax", "people"] if ws.manifest["stages"].get("parallax") else ["people"]
     passes = temporal_passes if temporal_window > 0 else 0
     params = {**engine_params, "temporal": {"window": temporal_window, "tolerance": temporal_tolerance,
                                             "passes": passes, "spread": "powers of two"}}
+    h, w = frames.shape[1:3]
+    exclusion = getattr(engine, "borrow_exclusion_px", lambda shape: None)((h, w))
+    if exclusion is not None:
+        params["borrow"] = {"offsets": list(borrow_offsets), "exclusion_px": exclusion}
     scratch = [f"depth_fusion_pass{k}" for k in range(1, passes)]  # the passes before the last
     stage = ws.stage("depth", params, depends_on=depends, outputs=["depth_engine", "depth", *scratch])
     if stage.done and not options.force:
         progress.message("depth: cached")
         return
     stage.begin(force=options.force)
-    h, w = frames.shape[1:3]
+    offsets = sorted({s * d for d in borrow_offsets for s in (-1, 1)})
+    lent: dict[int, StaticPoints] = {}  # frame -> its D_pp away from people, unprojected (frames near the last)
 
-    def inputs_of(i: int) -> FrameInputs:
+    def lent_points(j: int) -> StaticPoints:
+        if j not in lent:
+            depth_pp, _, _, _ = parallax_inputs(ws.load_parallax(j, ("depth", "confidence", "depth_unmasked",
+                                                                        "confidence_unmasked")),
+                                                people_masks[j], grow_px)
+            lent[j] = static_points(depth_pp, cameras_[j], ~grow_person_mask(people_masks[j], exclusion))
+        return lent[j]
+
+    def borrowed_of(i: int) -> np.ndarray:
+        for j in [j for j in lent if abs(j - i) > max(offsets)]:
+            del lent[j]
+        near = [i + d for d in offsets if 0 <= i + d < ws.n_frames and cameras_[i + d] is not None
+                and ws.parallax_path(i + d).exists()]
+        return borrowed_depth(i, {j: lent_points(j) for j in near}, cameras_, (h, w))
+
+    def inputs_of(i: int, borrow: bool = True) -> FrameInputs:
         human = people_masks[i]
+        borrowed = None
         if ws.parallax_path(i).exists():
             depth_pp, conf, c_ep, human_pp = parallax_inputs(ws.load_parallax(i), human, grow_px)
+            if exclusion is not None and borrow:
+                borrowed = borrowed_of(i)
         else:
             depth_pp = np.zeros((h, w), np.float32)
             conf = np.zeros((h, w), np.float32)
@@ -304,7 +331,7 @@ def stage_depth(ws: Workspace, frames, cameras_: Sequence[Camera], people_masks:
         return FrameInputs(
             image=np.asarray(frames[i]), parallax_depth=depth_pp, confidence=conf, human_mask=human,
             keypoints_img=keypoint_maps[i], camera=cameras_[i], sparse_points=sparse_points_of(i),
-            epipolar_confidence=c_ep, human_parallax_depth=human_pp, index=i)
+            epipolar_confidence=c_ep, human_parallax_depth=human_pp, index=i, borrowed_depth=borrowed)
 
     grow_px = ParallaxParams().human_dilate_px  # the same ring the parallax stage drops around people
     todo = [i for i in range(ws.n_frames) if not ws.engine_depth_path(i).exists()]
@@ -312,7 +339,7 @@ def stage_depth(ws: Workspace, frames, cameras_: Sequence[Camera], people_masks:
         # Clip-wide estimates (the geometric engine's floor and person height) from frames spread over the
         # whole clip, the same ones on a resumed run, so depth does not jump between batches.
         sample = np.unique(np.linspace(0, ws.n_frames - 1, min(ws.n_frames, prepare_frames)).round().astype(int))
-        engine.prepare([inputs_of(int(i)) for i in sample])
+        engine.prepare([inputs_of(int(i), borrow=False) for i in sample])
     with progress.stage(f"depth: {engine.name}", total=len(todo)) as tick:
         step = batch * max(1, getattr(engine, "threads", 1))  # a batch per worker thread
         for start in range(0, len(todo), step):

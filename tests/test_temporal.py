@@ -121,3 +121,26 @@ def test_two_spread_passes_make_frames_ten_apart_agree(small_synth_clip, tmp_pat
                                                 for i in range(n)]))
     assert ten(two) < 0.5 * ten(one) < 0.5 * ten(engine)
     assert error(two) < error(one) < error(engine)
+
+
+def test_borrowed_depth_brings_other_frames_measurements_next_to_a_walker():
+    """The wall right next to a walker, which frame i's parallax cannot measure, as frames in which the
+    walker stood elsewhere saw it: within 0.5 % of the truth; a pixel only one frame saw gets nothing."""
+    from mcfx.engines.temporal import borrowed_depth, static_points
+    from mcfx.parallax import grow_person_mask
+
+    cams = [_camera(72, 128, x=0.06 * k) for k in range(7)]
+    renders = [_render(c, [(-1.2 + 0.25 * k, 4.5, -0.2)]) for k, c in enumerate(cams)]  # the walker moves
+    i = 3
+    _, depth_i, ids_i = renders[i]
+    # each frame lends only its depth away from its own walker (12 px: where its parallax is trustworthy)
+    lent = {j: static_points(r[1], cams[j], ~grow_person_mask(r[2] > 0, 12)) for j, r in enumerate(renders) if j != i}
+    out = borrowed_depth(i, lent, cams, depth_i.shape)
+    ring = grow_person_mask(ids_i > 0, 12) & (ids_i == 0)
+    got = ring & (out > 0)
+    assert got.sum() > 0.8 * ring.sum()  # the walker stood elsewhere in the other frames
+    assert np.median(np.abs(out[got] / depth_i[got] - 1)) < 0.005
+    behind = (ids_i > 0) & (out > 0)  # the wall behind the walker: it is not what frame i sees there (the
+    assert np.median(out[behind] / depth_i[behind]) > 1.05  # engine borrows only off people): farther
+    one = borrowed_depth(i, {0: lent[0]}, cams, depth_i.shape)
+    assert not one.any()  # one view alone is not enough

@@ -370,3 +370,32 @@ def test_spilled_people_mask_leaves_no_halo_on_the_background():
     assert band_on < 0.05
     # the people keep their own depth
     assert np.median(np.abs(np.log(on[person] / gt[person]))) < 0.05
+
+
+def test_borrowed_depth_fills_the_ring_around_people_with_what_other_frames_measured():
+    """No D_pp within 10 px of the people (as next to walkers): the ring is filled from farther away and
+    misses the depth changes there; with other frames' D_pp of the ring (`FrameInputs.borrowed_depth`, 70 %
+    of its pixels, 1 % noise) the band has the background's depth, and the people keep theirs."""
+    import dataclasses
+
+    from mcfx.parallax import grow_person_mask
+
+    cam = _camera(144, 256)
+    f, gt, ids = _frame(cam, [(-1.0, 4.5, -0.2), (0.4, 5.5, -0.3)], seed=3)
+    person = ids > 0
+    ring = grow_person_mask(person, 10)
+    f = dataclasses.replace(f, parallax_depth=np.where(ring, 0, f.parallax_depth),
+                            confidence=np.where(ring, 0, f.confidence))
+    rng = np.random.default_rng(1)
+    lent = ring & ~person & (rng.random(gt.shape) < 0.7)
+    borrowed = np.where(lent, gt * np.exp(rng.normal(0, 0.01, gt.shape)), 0).astype(np.float32)
+    off = GeometricEngine(GeometricParams(borrow_weight=0.5)).predict([f])[0]  # nothing to borrow
+    on = GeometricEngine(GeometricParams(borrow_weight=0.5)).predict([dataclasses.replace(f, borrowed_depth=borrowed)])[0]
+    ignored = GeometricEngine(GeometricParams(borrow_weight=0.0)).predict([dataclasses.replace(f, borrowed_depth=borrowed)])[0]
+    np.testing.assert_array_equal(ignored, off)
+    band_off, band_on = _band_p90(off, gt, person), _band_p90(on, gt, person)
+    # measured: 0.058 without, 0.006 with
+    assert band_on < 0.3 * band_off
+    assert band_on < 0.02
+    np.testing.assert_allclose(np.median(np.abs(np.log(on[person] / gt[person]))),
+                               np.median(np.abs(np.log(off[person] / gt[person]))), atol=0.002)

@@ -26,6 +26,8 @@ class FrameInputs:
     human_parallax_depth: (H, W) float32 D_pp on human pixels before the human mask zeroed it (0 elsewhere
         and where invalid): usable depth for people who stand still (high epipolar_confidence), or None.
     index: 0-based frame number.
+    borrowed_depth: (H, W) float32 z-depth of the static scene as other frames' D_pp measured it, moved
+        into this frame with the poses (`temporal.borrowed_depth`), 0 = none; or None when not made.
     """
 
     image: np.ndarray
@@ -38,6 +40,7 @@ class FrameInputs:
     epipolar_confidence: np.ndarray | None = None
     human_parallax_depth: np.ndarray | None = None
     index: int = 0
+    borrowed_depth: np.ndarray | None = None
 
 
 class DepthEngine(Protocol):

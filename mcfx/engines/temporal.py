@@ -169,3 +169,42 @@ def fuse_static_depth(
         count.ravel()[at] += 1
     fused = np.where(static_masks[index], np.exp(total / count), own)
     return fused.astype(np.float32)
+
+
+def borrowed_depth(
+    index: int,
+    points: Mapping[int, StaticPoints],
+    cameras: Sequence[Camera],
+    shape: tuple[int, int],
+    agree: float = 0.1,
+    min_views: int = 2,
+) -> np.ndarray:
+    """What other frames measured of frame `index`'s static scene: (H, W) float32 z-depth, 0 = none.
+
+    points: frame -> the `static_points` of its trusted depth (e.g. D_pp away from people); each is
+    splatted into frame `index` with the poses. A pixel gets the mean log depth of the views within `agree`
+    (log) of their median, where at least `min_views` views agree: one view alone may be a point of a far
+    surface that shows through a gap between the splatted points of a nearer one.
+    Why: the parallax stage cannot measure the background right next to a walker (flow halos, the
+    background the walker covers in the source frames), but frames in which the walker was elsewhere did.
+    """
+    views = [splat_points(pts, cameras[j], cameras[index], shape) for j, pts in points.items()
+             if j != index and cameras[j] is not None]
+    if len(views) < min_views:
+        return np.zeros(shape, np.float32)
+    logs = np.log(np.stack(views))  # inf where no point landed
+    logs[~np.isfinite(logs)] = np.nan
+    seen = np.count_nonzero(np.isfinite(logs), axis=0)
+    out = np.zeros(shape, np.float32)
+    enough = seen >= min_views
+    if not enough.any():
+        return out
+    sub = logs[:, enough]
+    centre = np.nanmedian(sub, axis=0)
+    close = np.abs(sub - centre) <= agree  # False where nan
+    n_close = close.sum(axis=0)
+    ok = n_close >= min_views
+    mean = np.where(close, sub, 0.0).sum(axis=0) / np.maximum(n_close, 1)
+    vals = np.where(ok, np.exp(mean), 0.0)
+    out[enough] = vals
+    return out.astype(np.float32)

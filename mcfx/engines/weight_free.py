@@ -22,8 +22,10 @@ behind. This engine instead
    D_pp consistent with those geometric bounds) keep their parallax depth instead;
 4. solves an edge-aware weighted least squares (colourisation-style) problem in log depth: data = D_pp with
    weight C (dropped in a ring around people, where real D_pp is wrong: flow halos, background the walker
-   covers in the source frames), person priors, SfM points, and the floor in background holes enclosed by
-   people; smoothness = image-affinity weighted differences between 4-neighbours, cut across person
+   covers in the source frames), person priors, other frames' D_pp moved into this frame with the poses
+   where the frame has none of its own (`FrameInputs.borrowed_depth`: frames in which the walker stood
+   elsewhere measured the background right next to where he stands now), SfM points, and the floor in
+   background holes enclosed by people; smoothness = image-affinity weighted differences between 4-neighbours, cut across person
    boundaries so people and background do not bleed into each other. Solved coarse-to-fine: a direct solve
    at 1/4 resolution, then Jacobi-scaled conjugate gradients at full resolution from that start.
 
@@ -364,6 +366,8 @@ class GeometricParams:
     occluded_blend: float = 0.5  # feet behind an object: the contact this far (log) from the object's depth
     # towards the floor on the mask's bottom row (0: at the object, a lower bound) ...
     occluded_max_ratio: float = 4.0  # ... where that floor is at most this many times deeper (a usable bound)
+    borrow_weight: float = 0.5  # data weight of other frames' D_pp (`FrameInputs.borrowed_depth`) on environment
+    borrow_everywhere: bool = True  # pixels without data of their own: everywhere, or (False) in the ring only
     min_person_pixels: int = 30
     floor_tilt_deg: float = 35.0
     coarse: int = 4
@@ -590,6 +594,13 @@ class GeometricEngine:
                           sigma=p.sigma)
         return dataclasses.replace(f, human_mask=snapped_mask(f.image, f.human_mask, snap))
 
+    def borrow_exclusion_px(self, shape: tuple[int, int]) -> int | None:
+        """How far from people another frame's D_pp must lie to be borrowed (`FrameInputs.borrowed_depth`):
+        this engine's ring, in px at this frame size; None when the engine does not borrow."""
+        if self.params.borrow_weight <= 0:
+            return None
+        return max(1, int(round(self.params.ring * max(shape))))
+
     def person_height(self, frames: Sequence[FrameInputs], floor: Plane | None) -> float | None:
         """Median height above the floor of the people whose ground contact is seen in these frames."""
         if floor is None:
@@ -631,6 +642,11 @@ class GeometricEngine:
         use_prior = prior_w > 0
         y = np.where(use_prior, prior, y)
         wts = np.where(use_prior, prior_w, wts)
+        if p.borrow_weight > 0 and f.borrowed_depth is not None:
+            # the background right next to people, as frames in which they stood elsewhere measured it
+            borrow = (f.borrowed_depth > 0) & (wts == 0) & ~human & (True if p.borrow_everywhere else near_people)
+            y = np.where(borrow, np.log(np.where(borrow, f.borrowed_depth, 1.0)), y)
+            wts = np.where(borrow, p.borrow_weight, wts)
 
         if len(f.sparse_points):
             pc = transform_points(f.camera.world_to_cam, np.asarray(f.sparse_points, np.float64))
