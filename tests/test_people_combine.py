@@ -62,6 +62,36 @@ def test_unexplained_motion_is_what_moves_apart_from_the_people_found():
     assert len(regions[1]) == 1 and np.array_equal(regions[1][0].full(), beside)  # nobody found: all of it
 
 
+def test_a_find_that_lies_flat_and_stands_still_is_dropped_before_tracking():
+    """The detector's sure "body lying on a floor pattern" (people_family member 5: frames 20-26 and 46-48,
+    box 0.44-0.59 as tall as wide, C_ep 0.90-1.00) is static scene and is dropped once C_ep is known (the
+    final pass); a flat find that moves (the head and shoulders of a walker behind a table) and upright
+    walkers stay; without C_ep (the first pass) nothing is dropped."""
+    from mcfx.people.frozen import FrozenParams
+
+    n, h, w = 8, 60, 80
+    frames = [np.zeros((h, w, 3), np.uint8)] * n
+    walker = [_box(h, w, 10, 45, 5 + 2 * t, 15 + 2 * t) for t in range(n)]
+    behind_table = [_box(h, w, 20, 30, 50 + t, 70 + t) for t in range(n)]  # 10 px tall, 20 wide, moving
+    lying = _box(h, w, 46, 54, 30, 55)  # 8 px tall, 25 wide, static
+    learned = _result("learned", [[Person(mask=walker[t]), Person(mask=behind_table[t])]
+                                  + ([Person(mask=lying)] if 2 <= t <= 4 else []) for t in range(n)], h, w)
+    c_ep = []
+    for t in range(n):
+        c = np.ones((h, w), np.float32)
+        c[walker[t] | behind_table[t]] = 0.2  # the movers are off the epipolar lines
+        c_ep.append(c)
+    context = PeopleContext(epipolar_confidence=c_ep)
+    params = CombineParams(snap=None)
+    out = combine([learned], frames, params, context=context)
+    for t in range(n):
+        assert np.array_equal(out.masks[t], walker[t] | behind_table[t])
+    first_pass = combine([learned], frames, params)
+    assert all(first_pass.masks[t][lying].all() for t in (2, 3, 4))
+    kept = combine([learned], frames, CombineParams(snap=None, frozen=FrozenParams(min_aspect=0.0)), context=context)
+    assert all(kept.masks[t][lying].all() for t in (2, 3, 4))  # the box's shape is the test that tells
+
+
 def test_gap_in_learned_is_filled_and_dilation_grows_by_radius():
     n, h, w = 7, 40, 40
     frames = [np.zeros((h, w, 3), np.uint8)] * n

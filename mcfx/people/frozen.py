@@ -60,6 +60,18 @@ def median_cep(person: Person, c_ep: np.ndarray | None) -> float:
     return float(np.median(vals)) if vals.size >= 20 else float("nan")
 
 
+def lying_still(person: Person, c_ep: np.ndarray | None, params: FrozenParams = FrozenParams()) -> bool:
+    """Whether a detection lies flat (box height / width below `min_aspect`) and stands still (median C_ep at
+    least `min_cep`): the detector's "body lying on a floor pattern", static scene. Such finds are sure of
+    themselves (presence 0.97-1.00 on `synth.people_family` member 5) and last a few frames, and a walker's
+    track picks them up, so they are dropped before tracking, by the same two bounds as a still person's
+    reference sighting. A walker is upright or, partly hidden, still moving (low C_ep)."""
+    if person.box_aspect >= params.min_aspect or c_ep is None:
+        return False
+    cep = median_cep(person, c_ep)
+    return bool(np.isfinite(cep) and cep >= params.min_cep)
+
+
 def _moved_mask(mask: np.ndarray, depth: np.ndarray, cam_from, cam_to) -> np.ndarray:
     """The pixels `mask` (with z-depth `depth` on it) seen from cam_to, closed over small splat gaps."""
     h, w = mask.shape
