@@ -319,6 +319,45 @@ def test_height_of_standing_people_places_people_with_feet_cut_off():
     assert errors[True] < 0.6 * errors[False]
 
 
+def _with_torso_labels(f: FrameInputs, cam: Camera, people) -> FrameInputs:
+    """f with shoulder (6/7) and hip (12/13) keypoint labels drawn where those joints of the box people
+    (x, z, top_y) project: shoulders 0.18 and hips 0.48 of the way down from the top, on the front face."""
+    import dataclasses
+
+    import cv2
+
+    labels = np.zeros(f.human_mask.shape, np.int32)
+    for x, z, top in people:
+        for share, pair in ((0.18, (6, 7)), (0.48, (12, 13))):
+            y = top + share * (FLOOR_Y - top)
+            for dx, label in zip((-0.1, 0.1), pair):
+                pc = cam.world_to_cam[:3, :3] @ np.array([x + dx, y, z]) + cam.world_to_cam[:3, 3]
+                u, v = (cam.K @ pc)[:2] / pc[2]
+                cv2.circle(labels, (int(round(u)), int(round(v))), 2, label, -1)
+    return dataclasses.replace(f, keypoints_img=np.where(f.human_mask, labels, 0).astype(np.int32))
+
+
+def test_torso_size_of_standing_people_places_people_with_feet_cut_off():
+    """A person so near that the feet are below the image, the camera at about head height (so the head
+    gives no depth): the floor at the bottom row alone puts them too far; their torso's image height, scaled
+    by the torso x depth of the person whose feet are seen, puts them right."""
+    cam = _camera(144, 256, pitch_deg=0.0)
+    seen_people, cut_people = [(-1.0, 6.0, -0.2)], [(0.3, 2.5, -0.2)]
+    f_seen = _with_torso_labels(_frame(cam, seen_people, seed=1)[0], cam, seen_people)
+    f_cut, gt_cut, ids_cut = _frame(cam, cut_people, seed=2, box=False)
+    f_cut = _with_torso_labels(f_cut, cam, cut_people)
+    hm = ids_cut > 0
+    errors = {}
+    for use in (False, True):
+        eng = GeometricEngine(GeometricParams(torso_prior=use))
+        out = eng.predict([f_seen, f_cut])
+        assert eng.last_priors[1][0].kind == "border"
+        errors[use] = float(np.median(np.log(out[1][hm] / gt_cut[hm])))
+    # measured: the bottom-row floor bound 0.65 too far (log), the torso's size -0.04
+    assert errors[False] > 0.3
+    assert abs(errors[True]) < 0.1
+
+
 def test_prepare_fixes_one_floor_and_height_for_every_batch():
     cams = [_camera(72, 128, x=0.15 * i) for i in range(4)]
     frames = [_frame(c, [(-1.0 + 0.3 * i, 4.5, -0.2)], seed=i)[0] for i, c in enumerate(cams)]

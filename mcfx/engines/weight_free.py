@@ -15,7 +15,8 @@ behind. This engine instead
 3. gives every person instance (connected component of the people mask) a depth prior: the ray through
    the person's lowest visible pixel (ground contact) meets the floor, and the person is an upright plane
    through that point, facing the camera. Hidden contacts fall back: feet below the image's bottom edge
-   -> the floor at the bottom row (an upper bound); furniture just below -> between the object's depth (a
+   -> the floor at the bottom row (an upper bound), or nearer where their torso's image height, against the
+   torso x depth of the people whose feet are seen, says so; furniture just below -> between the object's depth (a
    lower bound) and the floor seen on the mask's bottom row (an upper one); another person just below ->
    that person's depth (a lower bound); no floor -> the nearest confident environment depth around the
    person's bottom. People who are in fact static (most of their pixels with D_pp and high C_ep, and that
@@ -281,6 +282,23 @@ class PersonPrior:
     kind: str  # "contact", "static", "occluded_object", "occluded_person", "border", "nearest_env", "none"
     depth: float  # depth at the contact/anchor pixel (median D_pp for "static", 0 for "none")
     height: float = float("nan")  # height above the floor of the top pixel, for "contact" people
+    torso_px: float = float("nan")  # rows from the shoulders to the hips (keypoint labels), where both show
+
+
+def _torso_rows(keypoints: np.ndarray | None, ys: np.ndarray, xs: np.ndarray, min_px: int = 3) -> float:
+    """Rows from the shoulders to the hips of a person instance (pixels ys, xs): the median row of its hip
+    labels minus that of its shoulder labels in the keypoint label map (`people.keypoints`: labels 6/7 and
+    12/13); NaN where either shows on fewer than `min_px` pixels or the hips are not below the shoulders.
+    Why: an upright torso's image height is its length over its depth, whichever way the person faces, so
+    people whose feet are out of view get a depth from the people whose contact is seen (`clip_sizes`)."""
+    if keypoints is None:
+        return float("nan")
+    lab = keypoints[ys, xs]
+    shoulders, hips = ys[(lab == 6) | (lab == 7)], ys[(lab == 12) | (lab == 13)]
+    if len(shoulders) < min_px or len(hips) < min_px:
+        return float("nan")
+    rows = float(np.median(hips)) - float(np.median(shoulders))
+    return rows if rows >= 2 else float("nan")
 
 
 def _contact_from_height(
@@ -361,6 +379,7 @@ class GeometricParams:
     static_coverage: float = 0.5  # ... if this fraction of their pixels has D_pp
     static_agreement: float = 0.25  # ... and that D_pp is within this of the ground-contact depth (if seen)
     height_prior: bool = True  # feet below the image: use the height of people seen standing in the batch
+    torso_prior: bool = True  # ... and no farther than their torso's size in the image says (`torso_depth`)
     height_blend: float = 0.5  # log-depth weight of that height estimate against the bottom-row floor bound
     occluder_tolerance: float = 0.1  # environment below the feet this much closer than the floor = occluder
     occluded_blend: float = 0.5  # feet behind an object: the contact this far (log) from the object's depth
@@ -404,6 +423,7 @@ class GeometricEngine:
         self.last_floor: Plane | None = None
         self.last_person_height: float | None = None
         self.clip_person_height: float | None = None
+        self.clip_torso_depth: float | None = None
         self.prepared = False
 
     def prepare(self, frames: Sequence[FrameInputs]) -> None:
@@ -412,7 +432,7 @@ class GeometricEngine:
         frames = [_bool_mask(f) for f in frames]
         if self.floor_plane is None:
             self.floor_plane = self.fit_floor(frames)
-        self.clip_person_height = self.person_height(frames, self.floor_plane) if self.params.height_prior else None
+        self.clip_person_height, self.clip_torso_depth = self.clip_sizes(frames, self.floor_plane)
         self.prepared = True
 
     # ---- floor
@@ -454,7 +474,7 @@ class GeometricEngine:
     # ---- people
     def _person_priors(
         self, f: FrameInputs, floor: Plane | None, env_valid: np.ndarray, ring_px: int,
-        person_height: float | None = None,
+        person_height: float | None = None, torso_depth: float | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[PersonPrior]]:
         """Prior log depth (H, W), its weight (H, W), instance labels (H, W), one PersonPrior per instance."""
         p = self.params
@@ -486,6 +506,7 @@ class GeometricEngine:
                 has = human_dpp[ys, xs] > 0
                 if has.mean() >= p.static_coverage and np.median(f.epipolar_confidence[ys, xs]) >= p.static_cep:
                     static_dpp = float(np.median(human_dpp[ys, xs][has]))
+            torso_px = _torso_rows(f.keypoints_img, ys, xs)
             bottom = int(ys.max())
             foot = ys >= bottom - 2
             u_c = float(np.median(xs[foot]))
@@ -532,6 +553,10 @@ class GeometricEngine:
                         z_mix = float(np.exp((1 - p.height_blend) * np.log(z_anchor) + p.height_blend * np.log(z_h)))
                         contact = contact * (z_mix / z_h)
                         z_anchor = z_mix
+                if torso_depth is not None and np.isfinite(torso_px) and np.isfinite(z_anchor) \
+                        and torso_depth / torso_px < z_anchor:
+                    # nearer than both: as near as their torso's size in the image says
+                    z_anchor, contact = torso_depth / torso_px, None
             if kind == "occluded_object" and p.occluded_blend > 0 and z_below < z_floor <= p.occluded_max_ratio * z_below:
                 # feet behind an object: they stand on the floor beyond it (z_below, a lower bound) and project
                 # below the mask's bottom row, so nearer than the floor seen on that row (z_floor, an upper bound)
@@ -569,7 +594,7 @@ class GeometricEngine:
             prior[ys, xs] = np.log(z)
             weight[ys, xs] = p.person_weight
             anchored[k] = float(z_anchor)
-            report.append(PersonPrior(k, len(ys), kind, float(z_anchor), height))
+            report.append(PersonPrior(k, len(ys), kind, float(z_anchor), height, torso_px))
         return prior, weight, labels, sorted(report, key=lambda r: r.label)
 
     # ---- one frame
@@ -601,24 +626,30 @@ class GeometricEngine:
             return None
         return max(1, int(round(self.params.ring * max(shape))))
 
-    def person_height(self, frames: Sequence[FrameInputs], floor: Plane | None) -> float | None:
-        """Median height above the floor of the people whose ground contact is seen in these frames."""
-        if floor is None:
-            return None
-        heights = []
+    def clip_sizes(self, frames: Sequence[FrameInputs], floor: Plane | None) -> tuple[float | None, float | None]:
+        """(median height above the floor, median torso rows x contact depth) of the people whose ground contact
+        is seen in these frames, each None when off (`height_prior`, `torso_prior`) or unknown."""
+        if floor is None or not (self.params.height_prior or self.params.torso_prior):
+            return None, None
+        seen = []
         for f in frames:  # the masks as given: outlines moved by a few pixels change no one's height much
             _, _, _, env_valid, ring_px = self._environment(f)
-            heights += [r.height for r in self._person_priors(f, floor, env_valid, ring_px)[3] if r.kind == "contact"]
-        heights = [x for x in heights if np.isfinite(x) and x > 0]
-        return float(np.median(heights)) if heights else None
+            seen += [r for r in self._person_priors(f, floor, env_valid, ring_px)[3] if r.kind == "contact"]
+        heights = [r.height for r in seen if np.isfinite(r.height) and r.height > 0]
+        torsos = [r.torso_px * r.depth for r in seen if np.isfinite(r.torso_px) and r.depth > 0]
+        height = float(np.median(heights)) if heights and self.params.height_prior else None
+        torso = float(np.median(torsos)) if torsos and self.params.torso_prior else None
+        return height, torso
 
     def predict_frame(
-        self, f: FrameInputs, floor: Plane | None, person_height: float | None = None
+        self, f: FrameInputs, floor: Plane | None, person_height: float | None = None,
+        torso_depth: float | None = None,
     ) -> tuple[np.ndarray, list[PersonPrior]]:
         """(H, W) float32 depth for one frame and the per-person decisions.
 
-        person_height: typical height above the floor of people in the clip (see `person_height`), used
-        for people whose feet are below the image; None = use the bottom-row floor bound only."""
+        person_height, torso_depth: typical height above the floor of people in the clip and their torso's
+        rows x depth (see `clip_sizes`), used for people whose feet are below the image; None = use the
+        bottom-row floor bound only."""
         p = self.params
         h, w = f.parallax_depth.shape
         f = self._snapped(f)
@@ -626,7 +657,7 @@ class GeometricEngine:
         human = f.human_mask.astype(bool)
         near_people = cv2.dilate(human.astype(np.uint8), np.ones((2 * ring_px + 1,) * 2, np.uint8)).astype(bool)
 
-        prior, prior_w, labels, report = self._person_priors(f, floor, env_valid, ring_px, person_height)
+        prior, prior_w, labels, report = self._person_priors(f, floor, env_valid, ring_px, person_height, torso_depth)
         static = np.zeros((h, w), bool)
         for r in report:
             if r.kind == "static":
@@ -716,15 +747,15 @@ class GeometricEngine:
         self.last_priors = []
         out = []
         if self.prepared:
-            height = self.clip_person_height
+            height, torso = self.clip_person_height, self.clip_torso_depth
         else:
-            height = self.person_height(frames, floor) if self.params.height_prior else None
+            height, torso = self.clip_sizes(frames, floor)
         self.last_person_height = height
         # The solve is dominated by vector dot products and sparse mat-vecs of ~150k entries: multi-threaded
         # BLAS makes those ~10x slower here (thread hand-off costs more than the work), so BLAS gets one
         # thread and the frames are solved side by side instead.
         with self.progress.stage("depth (geometric)", total=len(frames)) as tick, single_threaded_libraries():
-            for d, rep in map_ordered(lambda f: self.predict_frame(f, floor, height), frames, self.threads):
+            for d, rep in map_ordered(lambda f: self.predict_frame(f, floor, height, torso), frames, self.threads):
                 out.append(d)
                 self.last_priors.append(rep)
                 tick.advance()
