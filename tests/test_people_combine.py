@@ -62,34 +62,46 @@ def test_unexplained_motion_is_what_moves_apart_from_the_people_found():
     assert len(regions[1]) == 1 and np.array_equal(regions[1][0].full(), beside)  # nobody found: all of it
 
 
-def test_a_find_that_lies_flat_and_stands_still_is_dropped_before_tracking():
+def test_a_find_that_lies_flat_on_static_scene_is_dropped_before_tracking():
     """The detector's sure "body lying on a floor pattern" (people_family member 5: frames 20-26 and 46-48,
-    box 0.44-0.59 as tall as wide, C_ep 0.90-1.00) is static scene and is dropped once C_ep is known (the
-    final pass); a flat find that moves (the head and shoulders of a walker behind a table) and upright
-    walkers stay; without C_ep (the first pass) nothing is dropped."""
+    box 0.44-0.59 as tall as wide, C_ep 0.90-1.00) is static scene and is dropped once C_ep, cameras and
+    depth are known (the final pass). Kept: a flat find that moves off the epipolar lines (the head and
+    shoulders of a walker behind a table), a flat find that moves where C_ep cannot see it (a clip without
+    parallax: a leaping dancer's legs, DAVIS dance-jump), upright walkers; and everything in the first pass."""
+    from mcfx.geometry import Camera
     from mcfx.people.frozen import FrozenParams
 
     n, h, w = 8, 60, 80
-    frames = [np.zeros((h, w, 3), np.uint8)] * n
+    rng = np.random.default_rng(0)
+    background = cv2.GaussianBlur(rng.integers(0, 255, (h, w, 3), dtype=np.uint8), (3, 3), 0)
     walker = [_box(h, w, 10, 45, 5 + 2 * t, 15 + 2 * t) for t in range(n)]
     behind_table = [_box(h, w, 20, 30, 50 + t, 70 + t) for t in range(n)]  # 10 px tall, 20 wide, moving
-    lying = _box(h, w, 46, 54, 30, 55)  # 8 px tall, 25 wide, static
-    learned = _result("learned", [[Person(mask=walker[t]), Person(mask=behind_table[t])]
+    leaping = [_box(h, w, 2, 10, 20 + 4 * t, 45 + 4 * t) for t in range(n)]  # 8 px tall, 25 wide, moving
+    lying = _box(h, w, 46, 54, 30, 55)  # 8 px tall, 25 wide, static: the floor's own pattern
+    legs = rng.integers(0, 255, (8, 25, 3), dtype=np.uint8)
+    frames = []
+    for t in range(n):
+        f = background.copy()
+        f[leaping[t]] = legs.reshape(-1, 3)
+        frames.append(f)
+    learned = _result("learned", [[Person(mask=walker[t]), Person(mask=behind_table[t]), Person(mask=leaping[t])]
                                   + ([Person(mask=lying)] if 2 <= t <= 4 else []) for t in range(n)], h, w)
     c_ep = []
     for t in range(n):
         c = np.ones((h, w), np.float32)
-        c[walker[t] | behind_table[t]] = 0.2  # the movers are off the epipolar lines
+        c[walker[t] | behind_table[t]] = 0.2  # these two move off the epipolar lines; the legs do not show
         c_ep.append(c)
-    context = PeopleContext(epipolar_confidence=c_ep)
+    K = np.array([[60.0, 0, 39.5], [0, 60.0, 29.5], [0, 0, 1]])
+    context = PeopleContext(epipolar_confidence=c_ep, cameras=[Camera(K, np.eye(4))] * n,
+                            scene_depth=[np.full((h, w), 4.0, np.float32)] * n)
     params = CombineParams(snap=None)
     out = combine([learned], frames, params, context=context)
     for t in range(n):
-        assert np.array_equal(out.masks[t], walker[t] | behind_table[t])
+        assert np.array_equal(out.masks[t], walker[t] | behind_table[t] | leaping[t])
     first_pass = combine([learned], frames, params)
     assert all(first_pass.masks[t][lying].all() for t in (2, 3, 4))
     kept = combine([learned], frames, CombineParams(snap=None, frozen=FrozenParams(min_aspect=0.0)), context=context)
-    assert all(kept.masks[t][lying].all() for t in (2, 3, 4))  # the box's shape is the test that tells
+    assert all(kept.masks[t][lying].all() for t in (2, 3, 4))  # the box's shape is one of the tests
 
 
 def test_gap_in_learned_is_filled_and_dilation_grows_by_radius():

@@ -4,7 +4,7 @@ Rules (why in brackets):
 - User mattes, when given, are the masks [an editor's roto is better than any detector]; joints come from the
   learned source's person that overlaps each matte region most.
 - Otherwise the learned sources' instances are tracked and their short gaps filled; with C_ep (the final
-  pass), finds that lie flat and stand still are dropped first [a "body" on a floor pattern: `lying_still`].
+  pass), finds that lie flat on static scene are dropped first [a "body" on a floor pattern: `lying_still`].
 - Motion regions count only where they do not overlap a learned person and form a steady track
   (`motion_min_track` sightings, seen in most frames of their span) [flow failures flicker; people persist].
 - The union of all kept people has its outline moved onto the frame's colour edges (`snap`) [a detector's
@@ -25,6 +25,7 @@ from mcfx.flow import DISFlow, FlowBackend
 from mcfx.parallel import map_ordered
 from mcfx.people.base import BoxMask, MaskStack, PeopleContext, PeopleResult, Person, SourceResult
 from mcfx.people.frozen import FrozenParams, extend_frozen_people, lying_still, still_people
+from mcfx.people.motion import grey_frames
 from mcfx.people.refine import SnapParams, snapped_mask
 from mcfx.people.tracking import FlowFn, TrackingParams, assign_tracks, fill_gaps
 from mcfx.people.views import ViewsParams, grown_onto_unexplained, regions_apart, unexplained_maps
@@ -133,10 +134,9 @@ def combine(results: Sequence[SourceResult], frames: Sequence[np.ndarray], param
     learned = [r for r in results if r.name not in MATTE_SOURCES + MOTION_SOURCES]
 
     learned_people = [[p for r in learned for p in r.people[t]] for t in range(n)]
-    if params.frozen is not None and context is not None and context.epipolar_confidence is not None and not mattes:
-        maps = context.epipolar_confidence  # read only for frames with a flat find
-        learned_people = [[p for p in people if not (p.box_aspect < params.frozen.min_aspect
-                                                      and lying_still(p, maps[t], params.frozen))]
+    if params.frozen is not None and context is not None and not mattes:
+        grey = grey_frames(frames)
+        learned_people = [[p for p in people if not lying_still(p, t, context, grey, params.frozen)]
                           for t, people in enumerate(learned_people)]
     if mattes:
         people = [_attach_joints([p for r in mattes for p in r.people[t]], learned_people[t]) for t in range(n)]

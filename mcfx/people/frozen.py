@@ -19,6 +19,7 @@ import numpy as np
 
 from mcfx.geometry import reproject_pixels
 from mcfx.people.base import PeopleContext, Person
+from mcfx.people.motion import explained_by_static_scene
 from mcfx.people.tracking import assign_tracks
 
 
@@ -60,16 +61,22 @@ def median_cep(person: Person, c_ep: np.ndarray | None) -> float:
     return float(np.median(vals)) if vals.size >= 20 else float("nan")
 
 
-def lying_still(person: Person, c_ep: np.ndarray | None, params: FrozenParams = FrozenParams()) -> bool:
-    """Whether a detection lies flat (box height / width below `min_aspect`) and stands still (median C_ep at
-    least `min_cep`): the detector's "body lying on a floor pattern", static scene. Such finds are sure of
-    themselves (presence 0.97-1.00 on `synth.people_family` member 5) and last a few frames, and a walker's
-    track picks them up, so they are dropped before tracking, by the same two bounds as a still person's
-    reference sighting. A walker is upright or, partly hidden, still moving (low C_ep)."""
-    if person.box_aspect >= params.min_aspect or c_ep is None:
+def lying_still(person: Person, t: int, context: PeopleContext, grey: Sequence[np.ndarray],
+                params: FrozenParams = FrozenParams()) -> bool:
+    """Whether detection `person` of frame t is the detector's "body lying on a floor pattern": it lies flat
+    (box height / width below `min_aspect`), stands still (median C_ep at least `min_cep`) and is static scene
+    (moved 3 frames on as the surface around it, it lands where that surface does:
+    `motion.explained_by_static_scene`, on `grey` frames). Such finds are sure of themselves (presence
+    0.97-1.00 on `synth.people_family` member 5), last a few frames, and a walker's track picks them up, so
+    they are dropped before tracking. C_ep alone does not tell: in a clip with little parallax it is high on
+    everything, a leaping dancer's legs included (DAVIS dance-jump, box 0.59, C_ep 0.95), but a moving body
+    does not land where the floor around it does. False without C_ep, cameras or scene depth."""
+    maps, cams, depths = context.epipolar_confidence, context.cameras, context.scene_depth
+    if person.box_aspect >= params.min_aspect or maps is None or cams is None or depths is None:
         return False
-    cep = median_cep(person, c_ep)
-    return bool(np.isfinite(cep) and cep >= params.min_cep)
+    cep = median_cep(person, maps[t])
+    return bool(np.isfinite(cep) and cep >= params.min_cep
+                and explained_by_static_scene(person.mask, t, grey, cams, depths))
 
 
 def _moved_mask(mask: np.ndarray, depth: np.ndarray, cam_from, cam_to) -> np.ndarray:

@@ -248,7 +248,7 @@ def run_workspace_stage(ws, mattes: str | Path | None = None, sources: Sequence[
     uses_parallax = "motion" in names and have_parallax
     if uses_parallax:
         stage_params["motion_scene_check"] = True  # motion regions the static scene explains are dropped
-        stage_params["lying_still_dropped"] = True  # learned finds that lie flat and stand still are dropped
+        stage_params["lying_still_dropped"] = "flat, still, static scene"  # such learned finds are dropped
     stage = ws.stage(stage_name, stage_params, depends_on=["parallax"] if uses_parallax else [],
                      outputs=["people", "people_preview.mp4"])
     out_dir = ws.path / "people"
