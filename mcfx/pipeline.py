@@ -14,7 +14,7 @@ import json
 import math
 import shutil
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Sequence
 
@@ -280,7 +280,7 @@ def stage_depth(ws: Workspace, frames, cameras_: Sequence[Camera], people_masks:
     frames spread over the clip to fix its clip-wide estimates. threads: frames fused side by side (the
     engine has its own `threads`). An engine that borrows other frames' D_pp (`borrow_exclusion_px`) gets,
     per frame, that of the frames `borrow_offsets` before and after it, away from their people, moved into
-    the frame (`FrameInputs.borrowed_depth`)."""
+    the frame where it asks for it (`borrow_wanted`; `FrameInputs.borrowed_depth`)."""
     from mcfx.engines.base import FrameInputs
     from mcfx.engines.temporal import StaticPoints, borrowed_depth, static_points
     from mcfx.parallax import ParallaxParams, grow_person_mask
@@ -310,28 +310,29 @@ def stage_depth(ws: Workspace, frames, cameras_: Sequence[Camera], people_masks:
             lent[j] = static_points(depth_pp, cameras_[j], ~grow_person_mask(people_masks[j], exclusion))
         return lent[j]
 
-    def borrowed_of(i: int) -> np.ndarray:
+    def borrowed_of(i: int, wanted: np.ndarray) -> np.ndarray:
         for j in [j for j in lent if abs(j - i) > max(offsets)]:
             del lent[j]
         near = [i + d for d in offsets if 0 <= i + d < ws.n_frames and cameras_[i + d] is not None
                 and ws.parallax_path(i + d).exists()]
-        return borrowed_depth(i, {j: lent_points(j) for j in near}, cameras_, (h, w))
+        return borrowed_depth(i, {j: lent_points(j) for j in near}, cameras_, (h, w), where=wanted)
 
     def inputs_of(i: int, borrow: bool = True) -> FrameInputs:
         human = people_masks[i]
-        borrowed = None
+        borrow = borrow and exclusion is not None and ws.parallax_path(i).exists()
         if ws.parallax_path(i).exists():
             depth_pp, conf, c_ep, human_pp = parallax_inputs(ws.load_parallax(i), human, grow_px)
-            if exclusion is not None and borrow:
-                borrowed = borrowed_of(i)
         else:
             depth_pp = np.zeros((h, w), np.float32)
             conf = np.zeros((h, w), np.float32)
             c_ep, human_pp = None, None
-        return FrameInputs(
+        f = FrameInputs(
             image=np.asarray(frames[i]), parallax_depth=depth_pp, confidence=conf, human_mask=human,
             keypoints_img=keypoint_maps[i], camera=cameras_[i], sparse_points=sparse_points_of(i),
-            epipolar_confidence=c_ep, human_parallax_depth=human_pp, index=i, borrowed_depth=borrowed)
+            epipolar_confidence=c_ep, human_parallax_depth=human_pp, index=i)
+        if borrow:  # only where the engine has no data of the frame's own (`borrow_wanted`)
+            f = replace(f, borrowed_depth=borrowed_of(i, engine.borrow_wanted(f)))
+        return f
 
     grow_px = ParallaxParams().human_dilate_px  # the same ring the parallax stage drops around people
     todo = [i for i in range(ws.n_frames) if not ws.engine_depth_path(i).exists()]

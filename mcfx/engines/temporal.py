@@ -116,6 +116,17 @@ def fusion_offsets(window: int) -> tuple[int, ...]:
     return tuple(sorted([-d for d in steps] + steps))
 
 
+def median_of_valid(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Per column, the median over the first axis of `values` (S, M, ...) where `valid` (S, M) holds (at
+    least one per column); a sort with the invalid ones last, faster than numpy's masked nanmedian."""
+    v = np.where(valid.reshape(valid.shape + (1,) * (values.ndim - 2)), values, np.inf)
+    v = np.sort(v, axis=0)
+    k = valid.sum(0).reshape((1, -1) + (1,) * (values.ndim - 2))
+    lo = np.take_along_axis(v, np.broadcast_to((k - 1) // 2, (1,) + v.shape[1:]), axis=0)[0]
+    hi = np.take_along_axis(v, np.broadcast_to(k // 2, (1,) + v.shape[1:]), axis=0)[0]
+    return 0.5 * (lo + hi)
+
+
 def splat_points(points: StaticPoints, camera_j: Camera, camera_i: Camera, shape: tuple[int, int]) -> np.ndarray:
     """Frame j's static points seen from camera i: (H, W) float32 z-depth in i (nearest point per pixel), inf
     where no point lands."""
@@ -178,8 +189,10 @@ def borrowed_depth(
     shape: tuple[int, int],
     agree: float = 0.1,
     min_views: int = 2,
+    where: np.ndarray | None = None,
 ) -> np.ndarray:
-    """What other frames measured of frame `index`'s static scene: (H, W) float32 z-depth, 0 = none.
+    """What other frames measured of frame `index`'s static scene: (H, W) float32 z-depth, 0 = none (and 0
+    outside `where`, the pixels asked for, when given: the vote is most of the cost).
 
     points: frame -> the `static_points` of its trusted depth (e.g. D_pp away from people); each is
     splatted into frame `index` with the poses. A pixel gets the mean log depth of the views within `agree`
@@ -192,19 +205,18 @@ def borrowed_depth(
              if j != index and cameras[j] is not None]
     if len(views) < min_views:
         return np.zeros(shape, np.float32)
-    logs = np.log(np.stack(views))  # inf where no point landed
-    logs[~np.isfinite(logs)] = np.nan
-    seen = np.count_nonzero(np.isfinite(logs), axis=0)
+    stack = np.stack(views)  # inf where no point landed
+    landed = np.isfinite(stack)
     out = np.zeros(shape, np.float32)
-    enough = seen >= min_views
+    enough = landed.sum(axis=0) >= min_views
+    if where is not None:
+        enough &= where
     if not enough.any():
         return out
-    sub = logs[:, enough]
-    centre = np.nanmedian(sub, axis=0)
-    close = np.abs(sub - centre) <= agree  # False where nan
+    sub, valid = np.log(stack[:, enough]), landed[:, enough]
+    centre = median_of_valid(sub, valid)
+    close = valid & (np.abs(sub - centre) <= agree)
     n_close = close.sum(axis=0)
-    ok = n_close >= min_views
     mean = np.where(close, sub, 0.0).sum(axis=0) / np.maximum(n_close, 1)
-    vals = np.where(ok, np.exp(mean), 0.0)
-    out[enough] = vals
-    return out.astype(np.float32)
+    out[enough] = np.where(n_close >= min_views, np.exp(mean), 0.0)
+    return out

@@ -626,6 +626,12 @@ class GeometricEngine:
             return None
         return max(1, int(round(self.params.ring * max(shape))))
 
+    def borrow_wanted(self, f: FrameInputs) -> np.ndarray:
+        """(H, W) bool: the pixels of frame f where this engine may take borrowed D_pp (`FrameInputs.
+        borrowed_depth`): those without usable D_pp of their own, grown by 2 px for the outline snap."""
+        _, _, _, env_valid, _ = self._environment(f)
+        return cv2.dilate((~env_valid).astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+
     def clip_sizes(self, frames: Sequence[FrameInputs], floor: Plane | None) -> tuple[float | None, float | None]:
         """(median height above the floor, median torso rows x contact depth) of the people whose ground contact
         is seen in these frames, each None when off (`height_prior`, `torso_prior`) or unknown."""

@@ -23,21 +23,10 @@ import cv2
 import numpy as np
 
 from mcfx.engines.baselines import nearest_valid_fill
-from mcfx.engines.temporal import static_points
+from mcfx.engines.temporal import median_of_valid, static_points
 from mcfx.geometry import Camera, relative_pose, scale_intrinsics
 from mcfx.parallel import map_ordered
 from mcfx.people.base import Person
-
-
-def median_of_valid(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """Per column, the median over the first axis of `values` (S, M, ...) where `valid` (S, M) holds (at
-    least one per column); a sort with the invalid ones last, faster than numpy's masked nanmedian."""
-    v = np.where(valid.reshape(valid.shape + (1,) * (values.ndim - 2)), values, np.inf)
-    v = np.sort(v, axis=0)
-    k = valid.sum(0).reshape((1, -1) + (1,) * (values.ndim - 2))
-    lo = np.take_along_axis(v, np.broadcast_to((k - 1) // 2, (1,) + v.shape[1:]), axis=0)[0]
-    hi = np.take_along_axis(v, np.broadcast_to(k // 2, (1,) + v.shape[1:]), axis=0)[0]
-    return 0.5 * (lo + hi)
 
 
 def unexplained_by_views(frame: np.ndarray, colors: list[np.ndarray], valid: list[np.ndarray], where: np.ndarray,
