@@ -301,6 +301,16 @@ def test_uint8_people_mask_is_accepted():
     np.testing.assert_allclose(a, b, rtol=1e-5)
 
 
+def _border_error(params: GeometricParams, f_seen: FrameInputs, f_cut: FrameInputs, gt_cut: np.ndarray,
+                  person: np.ndarray) -> tuple[GeometricEngine, float]:
+    """The engine after predicting [f_seen, f_cut] (f_cut's one person must be a "border" prior) and the
+    median log error (signed, + = too far) of f_cut's `person` pixels."""
+    eng = GeometricEngine(params)
+    out = eng.predict([f_seen, f_cut])
+    assert eng.last_priors[1][0].kind == "border"
+    return eng, float(np.median(np.log(out[1][person] / gt_cut[person])))
+
+
 def test_height_of_standing_people_places_people_with_feet_cut_off():
     cam = _camera(144, 256, pitch_deg=0.0)  # level camera: the floor is in view from 4.8 m on
     tall = -0.5  # 2.0 tall: the head is well above the camera (height 1.5), so the head ray is informative
@@ -309,10 +319,8 @@ def test_height_of_standing_people_places_people_with_feet_cut_off():
     hm = ids_cut > 0
     errors = {}
     for use in (False, True):
-        eng = GeometricEngine(GeometricParams(height_prior=use))
-        out = eng.predict([f_seen, f_cut])
-        assert eng.last_priors[1][0].kind == "border"
-        errors[use] = abs(float(np.median(np.log(out[1][hm] / gt_cut[hm]))))
+        eng, errors[use] = _border_error(GeometricParams(height_prior=use), f_seen, f_cut, gt_cut, hm)
+        errors[use] = abs(errors[use])
         if use:
             assert eng.last_person_height == pytest.approx(2.0, rel=0.05)
     # measured: bottom-row floor bound alone 0.18 too far (log), blended with the height estimate 0.07
@@ -347,12 +355,8 @@ def test_torso_size_of_standing_people_places_people_with_feet_cut_off():
     f_cut, gt_cut, ids_cut = _frame(cam, cut_people, seed=2, box=False)
     f_cut = _with_torso_labels(f_cut, cam, cut_people)
     hm = ids_cut > 0
-    errors = {}
-    for use in (False, True):
-        eng = GeometricEngine(GeometricParams(torso_prior=use))
-        out = eng.predict([f_seen, f_cut])
-        assert eng.last_priors[1][0].kind == "border"
-        errors[use] = float(np.median(np.log(out[1][hm] / gt_cut[hm])))
+    errors = {use: _border_error(GeometricParams(torso_prior=use), f_seen, f_cut, gt_cut, hm)[1]
+              for use in (False, True)}
     # measured: the bottom-row floor bound 0.65 too far (log), the torso's size -0.04
     assert errors[False] > 0.3
     assert abs(errors[True]) < 0.1

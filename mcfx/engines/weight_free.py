@@ -386,7 +386,7 @@ class GeometricParams:
     # towards the floor on the mask's bottom row (0: at the object, a lower bound) ...
     occluded_max_ratio: float = 4.0  # ... where that floor is at most this many times deeper (a usable bound)
     borrow_weight: float = 0.5  # data weight of other frames' D_pp (`FrameInputs.borrowed_depth`) on environment
-    borrow_everywhere: bool = True  # pixels without data of their own: everywhere, or (False) in the ring only
+    # pixels without data of their own (0: not borrowed)
     min_person_pixels: int = 30
     floor_tilt_deg: float = 35.0
     coarse: int = 4
@@ -681,7 +681,7 @@ class GeometricEngine:
         wts = np.where(use_prior, prior_w, wts)
         if p.borrow_weight > 0 and f.borrowed_depth is not None:
             # the background right next to people, as frames in which they stood elsewhere measured it
-            borrow = (f.borrowed_depth > 0) & (wts == 0) & ~human & (True if p.borrow_everywhere else near_people)
+            borrow = (f.borrowed_depth > 0) & (wts == 0) & ~human
             y = np.where(borrow, np.log(np.where(borrow, f.borrowed_depth, 1.0)), y)
             wts = np.where(borrow, p.borrow_weight, wts)
 
