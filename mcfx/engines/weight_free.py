@@ -628,9 +628,11 @@ class GeometricEngine:
 
     def borrow_wanted(self, f: FrameInputs) -> np.ndarray:
         """(H, W) bool: the pixels of frame f where this engine may take borrowed D_pp (`FrameInputs.
-        borrowed_depth`): those without usable D_pp of their own, grown by 2 px for the outline snap."""
+        borrowed_depth`): those without usable D_pp of their own, grown by as far as the outline snap may
+        move a mask outwards (`snap_outer`; the ring around people grows with it)."""
         _, _, _, env_valid, _ = self._environment(f)
-        return cv2.dilate((~env_valid).astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+        grow = int(np.ceil(max(0.0, self.params.snap_outer) * max(f.human_mask.shape)))
+        return cv2.dilate((~env_valid).astype(np.uint8), np.ones((2 * grow + 1,) * 2, np.uint8)).astype(bool)
 
     def clip_sizes(self, frames: Sequence[FrameInputs], floor: Plane | None) -> tuple[float | None, float | None]:
         """(median height above the floor, median torso rows x contact depth) of the people whose ground contact
