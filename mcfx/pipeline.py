@@ -270,7 +270,7 @@ def stage_depth(ws: Workspace, frames, cameras_: Sequence[Camera], people_masks:
                 keypoint_maps: Sequence[np.ndarray], sparse_points_of, engine, engine_params: dict, options: DepthOptions,
                 progress: Progress, batch: int = 4, prepare_frames: int = 24, temporal_window: int = 16,
                 temporal_tolerance: float = 0.15, temporal_passes: int = 2, threads: int = 1,
-                borrow_offsets: Sequence[int] = (4, 8, 16)) -> None:
+                borrow_offsets: Sequence[int] = (4, 8, 16, 24, 32)) -> None:
     """The depth engine over every frame -> depth_engine/%05d.npy, then temporal fusion of the static scene
     with the poses (`fuse_static_depth`: frames i +- 1, 2, 4, ..., temporal_window; `temporal_passes`
     passes, each reading the one before) -> depth/%05d.npy (window 0: depth/ = the engine's depth).
