@@ -270,7 +270,7 @@ def stage_depth(ws: Workspace, frames, cameras_: Sequence[Camera], people_masks:
                 keypoint_maps: Sequence[np.ndarray], sparse_points_of, engine, engine_params: dict, options: DepthOptions,
                 progress: Progress, batch: int = 4, prepare_frames: int = 24, temporal_window: int = 16,
                 temporal_tolerance: float = 0.15, temporal_passes: int = 2, threads: int = 1,
-                borrow_offsets: Sequence[int] = (4, 8, 16, 24, 32)) -> None:
+                borrow_offsets: Sequence[int] = (4, 8, 16, 24, 32), people_reach: int = 3) -> None:
     """The depth engine over every frame -> depth_engine/%05d.npy, then temporal fusion of the static scene
     with the poses (`fuse_static_depth`: frames i +- 1, 2, 4, ..., temporal_window; `temporal_passes`
     passes, each reading the one before) -> depth/%05d.npy (window 0: depth/ = the engine's depth).
@@ -280,7 +280,9 @@ def stage_depth(ws: Workspace, frames, cameras_: Sequence[Camera], people_masks:
     frames spread over the clip to fix its clip-wide estimates. threads: frames fused side by side (the
     engine has its own `threads`). An engine that borrows other frames' D_pp (`borrow_exclusion_px`) gets,
     per frame, that of the frames `borrow_offsets` before and after it, away from their people, moved into
-    the frame where it asks for it (`borrow_wanted`; `FrameInputs.borrowed_depth`)."""
+    the frame where it asks for it (`borrow_wanted`; `FrameInputs.borrowed_depth`). Each person's depth
+    (their track in people/tracks/) then takes the median of their own over the frames within
+    `people_reach` (`temporal.along_tracks`; 0 = off)."""
     from mcfx.engines.base import FrameInputs
     from mcfx.engines.temporal import StaticPoints, borrowed_depth, static_points
     from mcfx.parallax import ParallaxParams, grow_person_mask
@@ -293,6 +295,8 @@ def stage_depth(ws: Workspace, frames, cameras_: Sequence[Camera], people_masks:
     exclusion = getattr(engine, "borrow_exclusion_px", lambda shape: None)((h, w))
     if exclusion is not None:
         params["borrow"] = {"offsets": list(borrow_offsets), "exclusion_px": exclusion}
+    if people_reach > 0:
+        params["people_along_tracks"] = {"reach": people_reach}
     scratch = [f"depth_fusion_pass{k}" for k in range(1, passes)]  # the passes before the last
     stage = ws.stage("depth", params, depends_on=depends, outputs=["depth_engine", "depth", *scratch])
     if stage.done and not options.force:
@@ -354,28 +358,54 @@ def stage_depth(ws: Workspace, frames, cameras_: Sequence[Camera], people_masks:
     # ones (fusion is deterministic, so the frames kept are what it would give again)
     write = list(range(ws.n_frames)) if todo else [i for i in range(ws.n_frames) if not ws.depth_path(i).exists()]
     if write:
+        # each person's depth along their track: decided from the engine's depth, applied as each final frame is
+        # written (so a resumed run finds no frame of depth/ without it)
+        finish = people_along_tracks(ws, people_masks, people_reach) if people_reach > 0 else (lambda i, d: d)
         source = ws.engine_depth_path
         for k in range(1, passes + 1):
             last = k == passes
             target = ws.depth_path if last else (lambda i, d=ws.path / scratch[k - 1]: d / f"{i:05d}.npy")
             label = "depth: temporal fusion" + ("" if passes == 1 else f" {k}/{passes}")
             fusion_pass(ws.n_frames, source, target, cameras_, people_masks, grow_px, temporal_window,
-                        temporal_tolerance, progress, label, threads, only=write if last else None)
+                        temporal_tolerance, progress, label, threads, only=write if last else None,
+                        finish=finish if last else None)
             source = target
         if passes == 0:
             for i in write:
-                atomic_save_npy(ws.depth_path(i), np.load(ws.engine_depth_path(i), allow_pickle=False))
+                atomic_save_npy(ws.depth_path(i), finish(i, np.load(ws.engine_depth_path(i), allow_pickle=False)))
     for folder in scratch:
         shutil.rmtree(ws.path / folder, ignore_errors=True)
     stage.finish({"engine": engine.name})
 
 
+def people_along_tracks(ws: Workspace, people_masks: Sequence[np.ndarray], reach: int):
+    """finish(i, depth) -> depth: frame i's depth with each person's scaled to the median of their own (as the
+    engine gave it, depth_engine/) over the frames within `reach` where their track is seen
+    (`temporal.along_tracks`). Workspaces without track maps are left as they are."""
+    from mcfx.engines.temporal import along_tracks, rescale_people, track_log_depths
+
+    tracks_of = ws.load_people_tracks
+    own = []
+    for i in range(ws.n_frames):  # one pass over the engine's frames, a few numbers per frame kept
+        tracks = tracks_of(i)
+        own.append(track_log_depths(np.load(ws.engine_depth_path(i), allow_pickle=False), tracks)
+                   if tracks is not None else {})
+    target = along_tracks(own, reach)
+
+    def finish(i: int, depth: np.ndarray) -> np.ndarray:
+        tracks = tracks_of(i) if own[i] else None
+        if tracks is None:
+            return depth
+        return rescale_people(depth, tracks, np.asarray(people_masks[i], bool), own[i], target[i])
+    return finish
+
+
 def fusion_pass(n: int, source, target, cameras_: Sequence[Camera], people_masks: Sequence[np.ndarray],
                 grow_px: int, window: int, tolerance: float, progress: Progress, label: str,
-                threads: int = 1, only: Sequence[int] | None = None) -> None:
+                threads: int = 1, only: Sequence[int] | None = None, finish=None) -> None:
     """One temporal fusion pass over frames 0..n-1 (or the frames `only`): source(i) -> target(i) (paths of
     .npy depth maps), frames in order, only the frames of the windows in flight held (with their
-    unprojected static points)."""
+    unprojected static points). finish(i, depth) -> depth: applied to each fused frame before it is written."""
     from mcfx.engines.temporal import StaticPoints, fuse_static_depth, fusion_offsets, static_points
     from mcfx.parallax import grow_person_mask
     from mcfx.parallel import map_ordered
@@ -400,7 +430,7 @@ def fusion_pass(n: int, source, target, cameras_: Sequence[Camera], people_masks
     Path(target(0)).parent.mkdir(parents=True, exist_ok=True)
     with progress.stage(label, total=len(frames)) as tick:
         for i, fused in zip(frames, map_ordered(fuse_one, (load_window(i) for i in frames), threads)):
-            atomic_save_npy(target(i), fused)
+            atomic_save_npy(target(i), fused if finish is None else finish(i, fused))
             # frames before this window are needed by no later frame (frames go in order)
             for j in [j for j in depths if j < i - reach]:
                 del depths[j], static[j], points[j]

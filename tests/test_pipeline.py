@@ -72,7 +72,17 @@ def test_temporal_fusion_makes_static_depth_steadier_and_no_worse(depth_run):
     import cv2
 
     found = np.stack([cv2.imread(str(ws / "people" / f"{i:05d}.png"), 0) > 127 for i in range(len(clip.depth))])
-    np.testing.assert_array_equal(fused[found], engine[found])  # the people it found are not averaged
+    # the people it found are not averaged with the static scene: each track keeps its engine depth up to one
+    # scale per frame (its depth along the track, `temporal.along_tracks`)
+    for i in range(len(clip.depth)):
+        tracks = cv2.imread(str(ws / "people" / "tracks" / f"{i:05d}.png"), cv2.IMREAD_UNCHANGED)
+        for k in np.unique(tracks[found[i] & (tracks > 0)]):
+            ratio = fused[i][found[i] & (tracks == k)] / engine[i][found[i] & (tracks == k)]
+            np.testing.assert_allclose(ratio, ratio[0], rtol=1e-5)
+    # and those scales bring the people no farther from the truth
+    on = found & people
+    print("people median rel: engine", np.median(rel_engine[on]), "fused", np.median(rel[on]))
+    assert np.median(rel[on]) <= 1.05 * np.median(rel_engine[on])  # (a 24-frame clip: 0.125 -> 0.127)
     cams = load_solve(ws).cameras
     static = [~p for p in people]
     assert temporal_consistency(list(fused), cams, static) < 0.5 * temporal_consistency(list(engine), cams, static)

@@ -144,3 +144,34 @@ def test_borrowed_depth_brings_other_frames_measurements_next_to_a_walker():
     assert np.median(out[behind] / depth_i[behind]) > 1.05  # engine borrows only off people): farther
     one = borrowed_depth(i, {0: lent[0]}, cams, depth_i.shape)
     assert not one.any()  # one view alone is not enough
+
+
+def test_a_frame_that_puts_a_person_far_off_is_outvoted_along_their_track():
+    # one walker (track 1) at depth 3 in every frame but frame 4, where the engine put them at 6 (a mask
+    # without legs: the lowest pixel a knee); a second person (track 2) only in frames 3-5, steady at 5
+    from mcfx.engines.temporal import along_tracks, rescale_people, track_log_depths
+
+    h, w = 40, 60
+    tracks = np.zeros((h, w), np.int32)
+    tracks[5:35, 10:20] = 1
+    tracks[10:30, 40:50] = 2
+    people = tracks > 0
+    people[5:35, 20] = True  # an outline pixel the track map does not hold: it follows the nearest track
+    frames = []
+    for t in range(9):
+        d = np.full((h, w), 10.0, np.float32)
+        d[tracks == 1] = 6.0 if t == 4 else 3.0
+        d[tracks == 2] = 5.0
+        d[5:35, 20] = d[20, 15]
+        frames.append((d, tracks if 3 <= t <= 5 else np.where(tracks == 2, 0, tracks)))
+    own = [track_log_depths(d, tr) for d, tr in frames]
+    assert set(own[4]) == {1, 2} and set(own[0]) == {1}
+    target = along_tracks(own, reach=3)
+    assert np.isclose(np.exp(target[4][1]), 3.0) and np.isclose(np.exp(target[4][2]), 5.0)
+    d4, tr4 = frames[4]
+    fixed = rescale_people(d4, tr4, people, own[4], target[4])
+    assert np.allclose(fixed[tracks == 1], 3.0) and np.allclose(fixed[5:35, 20], 3.0)  # outline follows
+    assert np.allclose(fixed[tracks == 2], 5.0) and np.allclose(fixed[~people], 10.0)  # background untouched
+    # a frame that agrees with its neighbours keeps its depth exactly
+    d0, tr0 = frames[0]
+    assert np.array_equal(rescale_people(d0, tr0, tr0 > 0, own[0], target[0]), d0)

@@ -220,3 +220,54 @@ def borrowed_depth(
     mean = np.where(close, sub, 0.0).sum(axis=0) / np.maximum(n_close, 1)
     out[enough] = np.where(n_close >= min_views, np.exp(mean), 0.0)
     return out
+
+
+def track_log_depths(depth: np.ndarray, tracks: np.ndarray) -> dict[int, float]:
+    """Per person track in one frame (`tracks` (H, W) int, 0 = nobody): the median log depth of its pixels."""
+    ids = tracks.ravel()
+    on = ids > 0
+    if not on.any():
+        return {}
+    logs = np.log(depth.ravel()[on].astype(np.float64))
+    order = np.argsort(ids[on], kind="stable")
+    keys, starts = np.unique(ids[on][order], return_index=True)
+    return {int(k): float(np.median(part)) for k, part in zip(keys, np.split(logs[order], starts[1:]))}
+
+
+def along_tracks(per_frame: Sequence[Mapping[int, float]], reach: int) -> list[dict[int, float]]:
+    """Each track's log depth per frame (`track_log_depths` of every frame) replaced by its median over the
+    frames within `reach` of it where the track is seen. Why: a person's depth comes from one ground contact
+    per frame, and a frame whose mask lost the legs (the lowest pixel a knee) puts them far off for that
+    frame only; their neighbours in time outvote it (people_family(10): per person, the RMS of the
+    depth's log scale error 0.05-0.28 -> 0.03-0.22 with reach 3)."""
+    out: list[dict[int, float]] = [{} for _ in per_frame]
+    seen: dict[int, list[int]] = {}
+    for t, tracks in enumerate(per_frame):
+        for k in tracks:
+            seen.setdefault(k, []).append(t)
+    for k, frames in seen.items():
+        times = np.array(frames)
+        values = np.array([per_frame[t][k] for t in frames])
+        for t in frames:
+            near = np.abs(times - t) <= reach
+            out[t][k] = float(np.median(values[near]))
+    return out
+
+
+def rescale_people(depth: np.ndarray, tracks: np.ndarray, people: np.ndarray, own: Mapping[int, float],
+                   target: Mapping[int, float]) -> np.ndarray:
+    """depth (H, W) with each track's pixels scaled from its log depth `own` to `target`; the people pixels
+    without a track (`people` (H, W) bool, the outline the people stage snapped after tracking) take the
+    nearest track's scale."""
+    from scipy import ndimage
+
+    known = (tracks > 0) & people
+    if not known.any():
+        return depth
+    _, (iy, ix) = ndimage.distance_transform_edt(~known, return_indices=True)
+    ids = np.where(people, tracks[iy, ix], 0)
+    shift = np.zeros(int(ids.max()) + 1)
+    for k in own:
+        if k in target and k < len(shift):
+            shift[k] = target[k] - own[k]
+    return np.where(ids > 0, depth * np.exp(shift[ids]), depth).astype(np.float32)
