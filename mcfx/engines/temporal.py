@@ -259,15 +259,14 @@ def rescale_people(depth: np.ndarray, tracks: np.ndarray, people: np.ndarray, ow
     """depth (H, W) with each track's pixels scaled from its log depth `own` to `target`; the people pixels
     without a track (`people` (H, W) bool, the outline the people stage snapped after tracking) take the
     nearest track's scale."""
-    from scipy import ndimage
+    from mcfx.engines.baselines import nearest_valid_fill
 
     known = (tracks > 0) & people
     if not known.any():
         return depth
-    _, (iy, ix) = ndimage.distance_transform_edt(~known, return_indices=True)
-    ids = np.where(people, tracks[iy, ix], 0)
+    ids = np.where(people, nearest_valid_fill(tracks, known), 0)
     shift = np.zeros(int(ids.max()) + 1)
-    for k in own:
-        if k in target and k < len(shift):
+    for k in own.keys() & target.keys():
+        if k < len(shift):
             shift[k] = target[k] - own[k]
     return np.where(ids > 0, depth * np.exp(shift[ids]), depth).astype(np.float32)
