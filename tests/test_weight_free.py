@@ -345,21 +345,26 @@ def _with_torso_labels(f: FrameInputs, cam: Camera, people) -> FrameInputs:
     return dataclasses.replace(f, keypoints_img=np.where(f.human_mask, labels, 0).astype(np.int32))
 
 
-def test_torso_size_of_standing_people_places_people_with_feet_cut_off():
+def test_torso_in_view_places_people_with_feet_cut_off():
     """A person so near that the feet are below the image, the camera at about head height (so the head
-    gives no depth): the floor at the bottom row alone puts them too far; their torso's image height, scaled
-    by the torso x depth of the person whose feet are seen, puts them right."""
+    gives no depth), nobody else in the clip: the floor at the bottom row alone puts them too far; the floor
+    where their soles are, `leg_ratio` torso lengths (shoulder to hip keypoint rows) below the hips, puts them
+    right. The box people's hips are 0.52 of their height above the floor and their shoulders 0.82, a ratio of
+    1.73 against the default 2.0 (chosen on generated people, docs/depth_engines.md)."""
     cam = _camera(144, 256, pitch_deg=0.0)
-    seen_people, cut_people = [(-1.0, 6.0, -0.2)], [(0.3, 2.5, -0.2)]
-    f_seen = _with_torso_labels(_frame(cam, seen_people, seed=1)[0], cam, seen_people)
+    cut_people = [(0.3, 2.5, -0.2)]
     f_cut, gt_cut, ids_cut = _frame(cam, cut_people, seed=2, box=False)
     f_cut = _with_torso_labels(f_cut, cam, cut_people)
     hm = ids_cut > 0
-    errors = {use: _border_error(GeometricParams(torso_prior=use), f_seen, f_cut, gt_cut, hm)[1]
-              for use in (False, True)}
-    # measured: the bottom-row floor bound 0.65 too far (log), the torso's size -0.04
-    assert errors[False] > 0.3
-    assert abs(errors[True]) < 0.1
+    errors = {}
+    for ratio in (0.0, GeometricParams().leg_ratio):
+        eng = GeometricEngine(GeometricParams(leg_ratio=ratio))
+        out = eng.predict([f_cut])[0]
+        assert eng.last_priors[0][0].kind == "border"
+        errors[ratio] = float(np.median(np.log(out[hm] / gt_cut[hm])))
+    # measured: the bottom-row floor bound 0.65 too far (log), the soles' floor -0.07
+    assert errors[0.0] > 0.3
+    assert abs(errors[GeometricParams().leg_ratio]) < 0.1
 
 
 def test_prepare_fixes_one_floor_and_height_for_every_batch():

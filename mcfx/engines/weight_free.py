@@ -15,8 +15,8 @@ behind. This engine instead
 3. gives every person instance (connected component of the people mask) a depth prior: the ray through
    the person's lowest visible pixel (ground contact) meets the floor, and the person is an upright plane
    through that point, facing the camera. Hidden contacts fall back: feet below the image's bottom edge
-   -> the floor at the bottom row (an upper bound), or nearer where their torso's image height, against the
-   torso x depth of the people whose feet are seen, says so; furniture just below -> between the object's depth (a
+   -> the floor where their soles are, two torso lengths below the hips when the keypoints show the torso
+   (at most the floor at the bottom row, an upper bound); furniture just below -> between the object's depth (a
    lower bound) and the floor seen on the mask's bottom row (an upper one); another person just below ->
    that person's depth (a lower bound); no floor -> the nearest confident environment depth around the
    person's bottom. People who are in fact static (most of their pixels with D_pp and high C_ep, and that
@@ -285,20 +285,20 @@ class PersonPrior:
     torso_px: float = float("nan")  # rows from the shoulders to the hips (keypoint labels), where both show
 
 
-def _torso_rows(keypoints: np.ndarray | None, ys: np.ndarray, xs: np.ndarray, min_px: int = 3) -> float:
-    """Rows from the shoulders to the hips of a person instance (pixels ys, xs): the median row of its hip
-    labels minus that of its shoulder labels in the keypoint label map (`people.keypoints`: labels 6/7 and
-    12/13); NaN where either shows on fewer than `min_px` pixels or the hips are not below the shoulders.
-    Why: an upright torso's image height is its length over its depth, whichever way the person faces, so
-    people whose feet are out of view get a depth from the people whose contact is seen (`clip_sizes`)."""
+def _torso_span(keypoints: np.ndarray | None, ys: np.ndarray, xs: np.ndarray, min_px: int = 3) -> tuple[float, float]:
+    """(shoulder row, hip row) of a person instance (pixels ys, xs): the median row of its shoulder labels and
+    that of its hip labels in the keypoint label map (`people.keypoints`: labels 6/7 and 12/13); NaN, NaN where
+    either shows on fewer than `min_px` pixels or the hips are not 2 rows or more below the shoulders.
+    Why: a person whose feet are below the image has their soles a body proportion of the torso's length below
+    the hips (`GeometricParams.leg_ratio`), whatever their size and whichever way they face."""
     if keypoints is None:
-        return float("nan")
+        return float("nan"), float("nan")
     lab = keypoints[ys, xs]
     shoulders, hips = ys[(lab == 6) | (lab == 7)], ys[(lab == 12) | (lab == 13)]
     if len(shoulders) < min_px or len(hips) < min_px:
-        return float("nan")
-    rows = float(np.median(hips)) - float(np.median(shoulders))
-    return rows if rows >= 2 else float("nan")
+        return float("nan"), float("nan")
+    top, bottom = float(np.median(shoulders)), float(np.median(hips))
+    return (top, bottom) if bottom - top >= 2 else (float("nan"), float("nan"))
 
 
 def _contact_from_height(
@@ -379,8 +379,10 @@ class GeometricParams:
     static_coverage: float = 0.5  # ... if this fraction of their pixels has D_pp
     static_agreement: float = 0.25  # ... and that D_pp is within this of the ground-contact depth (if seen)
     height_prior: bool = True  # feet below the image: use the height of people seen standing in the batch
-    torso_prior: bool = True  # ... and no farther than their torso's size in the image says (`torso_depth`)
     height_blend: float = 0.5  # log-depth weight of that height estimate against the bottom-row floor bound
+    leg_ratio: float = 2.0  # feet below the image, hips and shoulders in view: the soles this many torso
+    # lengths (shoulder row to hip row) below the hips, on the floor; the height prior only when the torso is
+    # not seen (0: off; swept 1.6-2.2 on the tune members with people cut off, docs/depth_engines.md)
     occluder_tolerance: float = 0.1  # environment below the feet this much closer than the floor = occluder
     occluded_blend: float = 0.5  # feet behind an object: the contact this far (log) from the object's depth
     # towards the floor on the mask's bottom row (0: at the object, a lower bound) ...
@@ -423,7 +425,6 @@ class GeometricEngine:
         self.last_floor: Plane | None = None
         self.last_person_height: float | None = None
         self.clip_person_height: float | None = None
-        self.clip_torso_depth: float | None = None
         self.prepared = False
 
     def prepare(self, frames: Sequence[FrameInputs]) -> None:
@@ -432,7 +433,7 @@ class GeometricEngine:
         frames = [_bool_mask(f) for f in frames]
         if self.floor_plane is None:
             self.floor_plane = self.fit_floor(frames)
-        self.clip_person_height, self.clip_torso_depth = self.clip_sizes(frames, self.floor_plane)
+        self.clip_person_height = self.clip_height(frames, self.floor_plane)
         self.prepared = True
 
     # ---- floor
@@ -474,7 +475,7 @@ class GeometricEngine:
     # ---- people
     def _person_priors(
         self, f: FrameInputs, floor: Plane | None, env_valid: np.ndarray, ring_px: int,
-        person_height: float | None = None, torso_depth: float | None = None,
+        person_height: float | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[PersonPrior]]:
         """Prior log depth (H, W), its weight (H, W), instance labels (H, W), one PersonPrior per instance."""
         p = self.params
@@ -506,7 +507,8 @@ class GeometricEngine:
                 has = human_dpp[ys, xs] > 0
                 if has.mean() >= p.static_coverage and np.median(f.epipolar_confidence[ys, xs]) >= p.static_cep:
                     static_dpp = float(np.median(human_dpp[ys, xs][has]))
-            torso_px = _torso_rows(f.keypoints_img, ys, xs)
+            shoulder_row, hip_row = _torso_span(f.keypoints_img, ys, xs)
+            torso_px = hip_row - shoulder_row
             bottom = int(ys.max())
             foot = ys >= bottom - 2
             u_c = float(np.median(xs[foot]))
@@ -542,7 +544,16 @@ class GeometricEngine:
                 # feet below the frame: the floor at the bottom row is an upper bound on the contact depth
                 z_anchor = float(_ray_plane_depth(_rays(K, np.array([u_c]), np.array([h - 0.5])), floor_c)[0])
                 top = int(ys.min())
-                if person_height is not None and top > 0 and np.isfinite(z_anchor):
+                feet_row = hip_row + p.leg_ratio * torso_px if p.leg_ratio > 0 else float("nan")
+                if np.isfinite(feet_row) and np.isfinite(z_anchor):
+                    # hips and shoulders in view: the soles lie leg_ratio torso lengths below the hips, on the
+                    # floor (a body proportion, the same for people of every size, unlike the torso's length)
+                    if feet_row > h - 0.5:
+                        z_feet = float(_ray_plane_depth(_rays(K, np.array([u_c]), np.array([feet_row])), floor_c)[0])
+                        if np.isfinite(z_feet) and 0 < z_feet < z_anchor:
+                            z_anchor = z_feet
+                            contact = _rays(K, np.array([u_c]), np.array([feet_row]))[0] * z_feet
+                elif person_height is not None and top > 0 and np.isfinite(z_anchor):
                     # the head is in view: a person as tall as those whose feet were seen in this batch
                     u_t = float(np.median(xs[ys <= top + 1]))
                     contact = _contact_from_height(K, floor_c, u_t, top - 0.5, person_height, z_anchor)
@@ -553,10 +564,6 @@ class GeometricEngine:
                         z_mix = float(np.exp((1 - p.height_blend) * np.log(z_anchor) + p.height_blend * np.log(z_h)))
                         contact = contact * (z_mix / z_h)
                         z_anchor = z_mix
-                if torso_depth is not None and np.isfinite(torso_px) and np.isfinite(z_anchor) \
-                        and torso_depth / torso_px < z_anchor:
-                    # nearer than both: as near as their torso's size in the image says
-                    z_anchor, contact = torso_depth / torso_px, None
             if kind == "occluded_object" and p.occluded_blend > 0 and z_below < z_floor <= p.occluded_max_ratio * z_below:
                 # feet behind an object: they stand on the floor beyond it (z_below, a lower bound) and project
                 # below the mask's bottom row, so nearer than the floor seen on that row (z_floor, an upper bound)
@@ -634,30 +641,25 @@ class GeometricEngine:
         grow = int(np.ceil(max(0.0, self.params.snap_outer) * max(f.human_mask.shape)))
         return cv2.dilate((~env_valid).astype(np.uint8), np.ones((2 * grow + 1,) * 2, np.uint8)).astype(bool)
 
-    def clip_sizes(self, frames: Sequence[FrameInputs], floor: Plane | None) -> tuple[float | None, float | None]:
-        """(median height above the floor, median torso rows x contact depth) of the people whose ground contact
-        is seen in these frames, each None when off (`height_prior`, `torso_prior`) or unknown."""
-        if floor is None or not (self.params.height_prior or self.params.torso_prior):
-            return None, None
-        seen = []
+    def clip_height(self, frames: Sequence[FrameInputs], floor: Plane | None) -> float | None:
+        """Median height above the floor of the people whose ground contact is seen in these frames; None when
+        off (`height_prior`) or unknown."""
+        if floor is None or not self.params.height_prior:
+            return None
+        heights = []
         for f in frames:  # the masks as given: outlines moved by a few pixels change no one's height much
             _, _, _, env_valid, ring_px = self._environment(f)
-            seen += [r for r in self._person_priors(f, floor, env_valid, ring_px)[3] if r.kind == "contact"]
-        heights = [r.height for r in seen if np.isfinite(r.height) and r.height > 0]
-        torsos = [r.torso_px * r.depth for r in seen if np.isfinite(r.torso_px) and r.depth > 0]
-        height = float(np.median(heights)) if heights and self.params.height_prior else None
-        torso = float(np.median(torsos)) if torsos and self.params.torso_prior else None
-        return height, torso
+            heights += [r.height for r in self._person_priors(f, floor, env_valid, ring_px)[3]
+                        if r.kind == "contact" and np.isfinite(r.height) and r.height > 0]
+        return float(np.median(heights)) if heights else None
 
     def predict_frame(
         self, f: FrameInputs, floor: Plane | None, person_height: float | None = None,
-        torso_depth: float | None = None,
     ) -> tuple[np.ndarray, list[PersonPrior]]:
         """(H, W) float32 depth for one frame and the per-person decisions.
 
-        person_height, torso_depth: typical height above the floor of people in the clip and their torso's
-        rows x depth (see `clip_sizes`), used for people whose feet are below the image; None = use the
-        bottom-row floor bound only."""
+        person_height: typical height above the floor of people in the clip (`clip_height`), used for people
+        whose feet are below the image and whose torso is not seen; None = the bottom-row floor bound only."""
         p = self.params
         h, w = f.parallax_depth.shape
         f = self._snapped(f)
@@ -665,7 +667,7 @@ class GeometricEngine:
         human = f.human_mask.astype(bool)
         near_people = cv2.dilate(human.astype(np.uint8), np.ones((2 * ring_px + 1,) * 2, np.uint8)).astype(bool)
 
-        prior, prior_w, labels, report = self._person_priors(f, floor, env_valid, ring_px, person_height, torso_depth)
+        prior, prior_w, labels, report = self._person_priors(f, floor, env_valid, ring_px, person_height)
         static = np.zeros((h, w), bool)
         for r in report:
             if r.kind == "static":
@@ -754,16 +756,13 @@ class GeometricEngine:
         self.last_floor = floor
         self.last_priors = []
         out = []
-        if self.prepared:
-            height, torso = self.clip_person_height, self.clip_torso_depth
-        else:
-            height, torso = self.clip_sizes(frames, floor)
+        height = self.clip_person_height if self.prepared else self.clip_height(frames, floor)
         self.last_person_height = height
         # The solve is dominated by vector dot products and sparse mat-vecs of ~150k entries: multi-threaded
         # BLAS makes those ~10x slower here (thread hand-off costs more than the work), so BLAS gets one
         # thread and the frames are solved side by side instead.
         with self.progress.stage("depth (geometric)", total=len(frames)) as tick, single_threaded_libraries():
-            for d, rep in map_ordered(lambda f: self.predict_frame(f, floor, height, torso), frames, self.threads):
+            for d, rep in map_ordered(lambda f: self.predict_frame(f, floor, height), frames, self.threads):
                 out.append(d)
                 self.last_priors.append(rep)
                 tick.advance()
