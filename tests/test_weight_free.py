@@ -194,6 +194,35 @@ def test_hidden_contacts_fall_back():
     assert eng.last_priors[0][0].kind == "border"
 
 
+def test_a_body_part_masked_apart_from_its_feet_is_not_put_behind_the_room():
+    """A person whose mask holds only their upper body (the rest missed, as a detector can for a frame):
+    the fragment's bottom row lies just below the horizon, so a contact there puts it far beyond the room.
+    Nobody is that tall (the person seen standing in the clip sets the height), so the top is put at the
+    clip's people height instead ("too_tall"); where the top is too near the camera's height for that, it
+    goes no farther than the room around it."""
+    import dataclasses
+
+    cam = _camera(144, 256, pitch_deg=0.0)  # camera 1.5 m above the floor
+    # 2.1 m people, the top 45 % masked (head 0.6 m above the camera); 1.7 m people, the top 30 % (0.2 m)
+    for top, share, tol in ((-0.6, 0.45, 0.1), (-0.2, 0.3, 0.75)):
+        people = [(-1.0, 6.0, top), (0.5, 4.0, top)]
+        f, gt, ids = _frame(cam, people, seed=4, box=False)
+        v, _ = np.nonzero(ids == 2)
+        cut = (ids == 2) & (np.arange(ids.shape[0])[:, None] <= v.min() + share * (v.max() - v.min()))
+        f = dataclasses.replace(f, human_mask=(ids == 1) | cut)
+        errors = {}
+        for ratio in (0.0, GeometricParams().max_height_ratio):
+            eng = GeometricEngine(GeometricParams(max_height_ratio=ratio))
+            eng.prepare([_frame(cam, people[:1], seed=5, box=False)[0]])  # the clip's height: a person seen whole
+            out = eng.predict([f])[0]
+            kinds = [p.kind for p in eng.last_priors[0]]
+            errors[ratio] = float(np.median(np.log(out[cut] / gt[cut])))
+        assert sorted(kinds) == ["contact", "too_tall"]
+        # measured: the fragment's own contact 1.82 / 1.80 too far (log); re-anchored -0.04 / 0.69 (the back wall)
+        assert errors[0.0] > 1.0
+        assert abs(errors[GeometricParams().max_height_ratio]) < tol
+
+
 def test_static_person_keeps_parallax_depth():
     cam = _camera(144, 256)
     f, gt, ids = _frame(cam, [(-1.0, 4.5, -0.2), (0.2, 5.5, -0.2)], static_people=(2,))

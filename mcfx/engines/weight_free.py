@@ -279,7 +279,7 @@ class PersonPrior:
 
     label: int
     pixels: int
-    kind: str  # "contact", "static", "occluded_object", "occluded_person", "border", "nearest_env", "none"
+    kind: str  # "contact", "too_tall", "static", "occluded_object", "occluded_person", "border", "nearest_env", "none"
     depth: float  # depth at the contact/anchor pixel (median D_pp for "static", 0 for "none")
     height: float = float("nan")  # height above the floor of the top pixel, for "contact" people
     torso_px: float = float("nan")  # rows from the shoulders to the hips (keypoint labels), where both show
@@ -380,6 +380,9 @@ class GeometricParams:
     static_agreement: float = 0.25  # ... and that D_pp is within this of the ground-contact depth (if seen)
     height_prior: bool = True  # feet below the image: use the height of people seen standing in the batch
     height_blend: float = 0.5  # log-depth weight of that height estimate against the bottom-row floor bound
+    max_height_ratio: float = 1.3  # a "contact" whose top pixel stands higher than this x the clip's people
+    # (`clip_height`) is re-anchored with its top at their height ("too_tall"; 0: off). Seen-standing people
+    # came out 0.82-1.21 x; every sighting above 1.3 on the tune half was placed over 2 (log) too far
     leg_ratio: float = 2.0  # feet below the image, hips and shoulders in view: the soles this many torso
     # lengths (shoulder row to hip row) below the hips, on the floor; the height prior only when the torso is
     # not seen (0: off; swept 1.6-2.2 on the tune members with people cut off, docs/depth_engines.md)
@@ -596,6 +599,21 @@ class GeometricEngine:
                     top = ys == ys.min()
                     head = _rays(K, xs[top].astype(float), ys[top] - 0.5) * z[top][:, None]
                     height = float(np.median(floor_c.distance(head)))
+                    if person_height is not None and p.max_height_ratio > 0 \
+                            and height > p.max_height_ratio * person_height:
+                        # nobody is that tall: the instance does not stand on the floor at its bottom row (a
+                        # body part whose feet are hidden or masked apart, the bottom near the horizon); the
+                        # feet are lower in the image, so nearer. Its top at the clip's height where that is
+                        # well conditioned, else no farther than the scene around it (what it stands in front of)
+                        u_t = float(np.median(xs[top]))
+                        lifted = _contact_from_height(K, floor_c, u_t, float(ys.min()) - 0.5, person_height, z_anchor)
+                        if lifted is None:
+                            z_around = self._depth_around(labels[sl] == k, sl, env_valid, dpp, ring_px)
+                            if np.isfinite(z_around) and z_around < z_anchor:
+                                lifted = contact * (z_around / z_anchor)
+                        if lifted is not None:
+                            kind, contact, z_anchor = "too_tall", lifted, float(lifted[2])
+                            z = _upright_plane_depth(K, contact, floor_c, xs.astype(float), ys.astype(float))
             else:  # no floor: a fronto-parallel plane at the anchor depth
                 z = np.full(len(ys), z_anchor)
             prior[ys, xs] = np.log(z)
@@ -603,6 +621,20 @@ class GeometricEngine:
             anchored[k] = float(z_anchor)
             report.append(PersonPrior(k, len(ys), kind, float(z_anchor), height, torso_px))
         return prior, weight, labels, sorted(report, key=lambda r: r.label)
+
+    @staticmethod
+    def _depth_around(comp: np.ndarray, sl: tuple[slice, slice], env_valid: np.ndarray, dpp: np.ndarray,
+                      ring_px: int) -> float:
+        """Median usable environment depth within ring_px + 8 px of a person instance (`comp`, the instance's
+        mask over the box `sl`), beyond the dropped ring; NaN where there is none."""
+        h, w = env_valid.shape
+        r = ring_px + 8
+        y0, y1 = max(0, sl[0].start - r), min(h, sl[0].stop + r)
+        x0, x1 = max(0, sl[1].start - r), min(w, sl[1].stop + r)
+        inst = np.zeros((y1 - y0, x1 - x0), np.uint8)
+        inst[sl[0].start - y0:sl[0].stop - y0, sl[1].start - x0:sl[1].stop - x0] = comp
+        near = cv2.dilate(inst, np.ones((2 * r + 1,) * 2, np.uint8)).astype(bool) & env_valid[y0:y1, x0:x1]
+        return float(np.median(dpp[y0:y1, x0:x1][near])) if near.any() else float("nan")
 
     # ---- one frame
     def _environment(self, f: FrameInputs) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
