@@ -113,7 +113,7 @@ class ViewsParams:
     threshold: float = 20.0
     scale: float = 0.5
     min_area: float = 0.002
-    grow_px: int = 16
+    grow_px: int = 32  # 16 / 32 / 64 on the tune half: mask IoU 0.8492 / 0.8504 / 0.8506 (docs/people.md)
 
 
 def unexplained_maps(frames: Sequence[np.ndarray], depths: Sequence[np.ndarray | None], cameras: Sequence,
