@@ -223,6 +223,20 @@ def test_a_body_part_masked_apart_from_its_feet_is_not_put_behind_the_room():
         assert abs(errors[GeometricParams().max_height_ratio]) < tol
 
 
+def test_without_a_floor_a_person_takes_the_scene_around_their_bottom():
+    """No floor plane (none fitted): the last resort is the confident environment depth around the person's
+    bottom third, beyond the ring of D_pp dropped round people (`nearest_env`), not no prior at all."""
+    cam = _camera(144, 256)
+    f, gt, ids = _frame(cam, [(-1.0, 4.5, -0.2)], seed=6)
+    eng = GeometricEngine()
+    _, _, _, env_valid, ring_px = eng._environment(f)
+    _, weight, labels, (prior,) = eng._person_priors(f, None, env_valid, ring_px)
+    assert prior.kind == "nearest_env" and (weight[labels == prior.label] > 0).all()
+    # the floor just beside the feet (measured: 4.58 against the person's 4.54; before, a 9x9 ring inside the
+    # dropped one found no data and the person had no prior)
+    assert abs(np.log(prior.depth / np.median(gt[ids == 1]))) < 0.1
+
+
 def test_static_person_keeps_parallax_depth():
     cam = _camera(144, 256)
     f, gt, ids = _frame(cam, [(-1.0, 4.5, -0.2), (0.2, 5.5, -0.2)], static_people=(2,))

@@ -552,10 +552,10 @@ class GeometricEngine:
                     # hips and shoulders in view: the soles lie leg_ratio torso lengths below the hips, on the
                     # floor (a body proportion, the same for people of every size, unlike the torso's length)
                     if feet_row > h - 0.5:
-                        z_feet = float(_ray_plane_depth(_rays(K, np.array([u_c]), np.array([feet_row])), floor_c)[0])
+                        ray = _rays(K, np.array([u_c]), np.array([feet_row]))
+                        z_feet = float(_ray_plane_depth(ray, floor_c)[0])
                         if np.isfinite(z_feet) and 0 < z_feet < z_anchor:
-                            z_anchor = z_feet
-                            contact = _rays(K, np.array([u_c]), np.array([feet_row]))[0] * z_feet
+                            z_anchor, contact = z_feet, ray[0] * z_feet
                 elif person_height is not None and top > 0 and np.isfinite(z_anchor):
                     # the head is in view: a person as tall as those whose feet were seen in this batch
                     u_t = float(np.median(xs[ys <= top + 1]))
@@ -580,13 +580,11 @@ class GeometricEngine:
                 report.append(PersonPrior(k, len(ys), "static", static_dpp))
                 continue
             if not np.isfinite(z_anchor) or z_anchor <= 0:
-                # last resort: nearest confident environment depth around the person's bottom
-                mask_k = labels == k
-                ring = cv2.dilate(mask_k.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool) & ~mask_k
-                sel = ring & env_valid
-                sel[: max(0, bottom - (bottom - sl[0].start) // 3)] = False
-                if sel.any():
-                    kind, z_anchor = "nearest_env", float(np.median(dpp[sel]))
+                # last resort: the confident environment depth around the person's bottom third
+                z_env = self._depth_around(comp, sl, env_valid, dpp, ring_px,
+                                           from_row=bottom - (bottom - sl[0].start) // 3)
+                if np.isfinite(z_env):
+                    kind, z_anchor = "nearest_env", z_env
                 else:
                     report.append(PersonPrior(k, len(ys), "none", 0.0))
                     continue
@@ -608,7 +606,7 @@ class GeometricEngine:
                         u_t = float(np.median(xs[top]))
                         lifted = _contact_from_height(K, floor_c, u_t, float(ys.min()) - 0.5, person_height, z_anchor)
                         if lifted is None:
-                            z_around = self._depth_around(labels[sl] == k, sl, env_valid, dpp, ring_px)
+                            z_around = self._depth_around(comp, sl, env_valid, dpp, ring_px)
                             if np.isfinite(z_around) and z_around < z_anchor:
                                 lifted = contact * (z_around / z_anchor)
                         if lifted is not None:
@@ -624,9 +622,10 @@ class GeometricEngine:
 
     @staticmethod
     def _depth_around(comp: np.ndarray, sl: tuple[slice, slice], env_valid: np.ndarray, dpp: np.ndarray,
-                      ring_px: int) -> float:
+                      ring_px: int, from_row: int = 0) -> float:
         """Median usable environment depth within ring_px + 8 px of a person instance (`comp`, the instance's
-        mask over the box `sl`), beyond the dropped ring; NaN where there is none."""
+        mask over the box `sl`), beyond the dropped ring (no usable data lies nearer), from image row
+        `from_row` down; NaN where there is none."""
         h, w = env_valid.shape
         r = ring_px + 8
         y0, y1 = max(0, sl[0].start - r), min(h, sl[0].stop + r)
@@ -634,6 +633,7 @@ class GeometricEngine:
         inst = np.zeros((y1 - y0, x1 - x0), np.uint8)
         inst[sl[0].start - y0:sl[0].stop - y0, sl[1].start - x0:sl[1].stop - x0] = comp
         near = cv2.dilate(inst, np.ones((2 * r + 1,) * 2, np.uint8)).astype(bool) & env_valid[y0:y1, x0:x1]
+        near[: max(0, from_row - y0)] = False
         return float(np.median(dpp[y0:y1, x0:x1][near])) if near.any() else float("nan")
 
     # ---- one frame
